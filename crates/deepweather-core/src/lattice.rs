@@ -1,0 +1,164 @@
+//! The occupancy lattice: a dense grid over the patch plus an air margin in front of the
+//! exterior face, mapping each cell to the voxel whose home it is (or `EMPTY`).
+//!
+//! Cell (ix, iy, kz) has index `ix + nx·(iy + ny·kz)`. `kz` counts from the front of the air
+//! margin: wall depth index `iz = kz − margin`, so the exterior face is at `kz = margin`
+//! (patch z = 0) and patch z of a cell centre is `(iz + ½)·h`.
+
+/// Marks a cell that is no voxel's home.
+pub const EMPTY: u32 = u32::MAX;
+
+/// Number of lattice neighbours a voxel has springs to (6 faces + 12 edges).
+pub const NEIGHBOURS: usize = 18;
+
+/// The 18 neighbour offsets (dx, dy, dz). Opposite directions are paired: `opposite(k) = k ^ 1`.
+/// The first six are the face neighbours.
+pub const OFFSETS: [[i32; 3]; NEIGHBOURS] = [
+    [1, 0, 0],
+    [-1, 0, 0],
+    [0, 1, 0],
+    [0, -1, 0],
+    [0, 0, 1],
+    [0, 0, -1],
+    [1, 1, 0],
+    [-1, -1, 0],
+    [1, -1, 0],
+    [-1, 1, 0],
+    [1, 0, 1],
+    [-1, 0, -1],
+    [1, 0, -1],
+    [-1, 0, 1],
+    [0, 1, 1],
+    [0, -1, -1],
+    [0, 1, -1],
+    [0, -1, 1],
+];
+
+/// The direction opposite to `k`.
+#[inline]
+pub const fn opposite(k: usize) -> usize {
+    k ^ 1
+}
+
+/// Rest length of a lattice spring in direction `k`, in units of h (1 or √2).
+#[inline]
+pub fn rest_factor(k: usize) -> f32 {
+    if k < 6 {
+        1.0
+    } else {
+        std::f32::consts::SQRT_2
+    }
+}
+
+/// The occupancy grid and its geometry.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Lattice {
+    pub nx: usize,
+    pub ny: usize,
+    /// Cells through the wall thickness.
+    pub nz: usize,
+    /// Cells of air in front of the exterior face.
+    pub margin: usize,
+    /// Lattice spacing, m.
+    pub h: f64,
+    /// cell → voxel id, or `EMPTY`.
+    pub occupancy: Vec<u32>,
+}
+
+impl Lattice {
+    /// An empty lattice.
+    pub fn new(nx: usize, ny: usize, nz: usize, margin: usize, h: f64) -> Lattice {
+        Lattice {
+            nx,
+            ny,
+            nz,
+            margin,
+            h,
+            occupancy: vec![EMPTY; nx * ny * (nz + margin)],
+        }
+    }
+
+    /// Total cells along z, margin included.
+    #[inline]
+    pub fn nk(&self) -> usize {
+        self.nz + self.margin
+    }
+
+    /// Number of cells.
+    #[inline]
+    pub fn cells(&self) -> usize {
+        self.occupancy.len()
+    }
+
+    /// Cell index of (ix, iy, kz).
+    #[inline]
+    pub fn index(&self, ix: usize, iy: usize, kz: usize) -> usize {
+        ix + self.nx * (iy + self.ny * kz)
+    }
+
+    /// (ix, iy, kz) of a cell index.
+    #[inline]
+    pub fn coords(&self, cell: usize) -> (usize, usize, usize) {
+        let ix = cell % self.nx;
+        let r = cell / self.nx;
+        (ix, r % self.ny, r / self.ny)
+    }
+
+    /// The neighbour of `cell` in direction `k`, if inside the lattice.
+    #[inline]
+    pub fn neighbour(&self, cell: usize, k: usize) -> Option<usize> {
+        let (ix, iy, kz) = self.coords(cell);
+        let [dx, dy, dz] = OFFSETS[k];
+        let x = ix as i64 + dx as i64;
+        let y = iy as i64 + dy as i64;
+        let z = kz as i64 + dz as i64;
+        if x < 0
+            || y < 0
+            || z < 0
+            || x >= self.nx as i64
+            || y >= self.ny as i64
+            || z >= self.nk() as i64
+        {
+            return None;
+        }
+        Some(self.index(x as usize, y as usize, z as usize))
+    }
+
+    /// The voxel whose home is the neighbour of `cell` in direction `k`.
+    #[inline]
+    pub fn neighbour_voxel(&self, cell: usize, k: usize) -> Option<u32> {
+        self.neighbour(cell, k)
+            .map(|c| self.occupancy[c])
+            .filter(|&v| v != EMPTY)
+    }
+
+    /// Rest position (cell centre) of a cell in patch coordinates, m.
+    #[inline]
+    pub fn cell_centre(&self, cell: usize) -> [f64; 3] {
+        let (ix, iy, kz) = self.coords(cell);
+        let h = self.h;
+        [
+            (ix as f64 + 0.5) * h,
+            (iy as f64 + 0.5) * h,
+            (kz as f64 - self.margin as f64 + 0.5) * h,
+        ]
+    }
+
+    /// The cell containing patch point `p`, if inside the lattice.
+    #[inline]
+    pub fn cell_at(&self, p: [f64; 3]) -> Option<usize> {
+        let fx = (p[0] / self.h).floor();
+        let fy = (p[1] / self.h).floor();
+        let fz = (p[2] / self.h).floor() + self.margin as f64;
+        if fx < 0.0
+            || fy < 0.0
+            || fz < 0.0
+            || fx >= self.nx as f64
+            || fy >= self.ny as f64
+            || fz >= self.nk() as f64
+        {
+            return None;
+        }
+        Some(self.index(fx as usize, fy as usize, fz as usize))
+    }
+}

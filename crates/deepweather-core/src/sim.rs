@@ -1,0 +1,253 @@
+//! The simulation: a scene, its state, and the nine-stage loop of paper Fig. 3.
+
+use std::time::Instant;
+
+use crate::climate::phase_at;
+use crate::error::SceneError;
+use crate::generator::{generate, Layout};
+use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
+use crate::scene::{PhaseParams, Scene};
+use crate::state::{EventCounters, State};
+use crate::stats::{StageTimes, STAGES};
+use crate::voxel::FALLEN;
+use crate::{
+    breakage, connectivity, cracks, digest, expansion, falling, growth, reactions, springs, water,
+};
+
+/// What a stage may read: the scene, the materials, and where in time the step is.
+pub struct StepContext<'a> {
+    pub scene: &'a Scene,
+    pub materials: &'a MaterialTable,
+    /// Index of the step being taken (0 for the first).
+    pub step: u64,
+    /// Simulated time at the start of the step, s.
+    pub time_s: f64,
+    /// Step length, s.
+    pub dt: f64,
+    /// The climate phase in force.
+    pub phase: &'a PhaseParams,
+    /// Index of that phase.
+    pub phase_index: usize,
+    /// The run's seed.
+    pub seed: u64,
+}
+
+/// A run: scene, state and timers.
+pub struct Simulation {
+    pub scene: Scene,
+    pub materials: MaterialTable,
+    pub state: State,
+    pub layout: Layout,
+    /// Steps taken.
+    pub step_index: u64,
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Per-stage wall-clock times.
+    pub times: StageTimes,
+    /// Seconds spent generating the wall.
+    pub generate_s: f64,
+    pool: rayon::ThreadPool,
+}
+
+/// Bytes of memory available to this process, where the OS tells (Linux `MemAvailable`).
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+impl Simulation {
+    /// Generates the wall of `scene` with `threads` workers (0 = the scene's setting, whose
+    /// 0 means all cores). Refuses, before allocating, a scene whose memory estimate exceeds
+    /// the available memory.
+    pub fn new(scene: Scene, threads: usize) -> Result<Simulation, SceneError> {
+        let need = scene.memory_estimate_bytes();
+        if let Some(avail) = available_memory_bytes() {
+            if need > avail {
+                return Err(SceneError::new(
+                    "patch",
+                    format!(
+                        "the state needs about {:.1} GiB but only {:.1} GiB of memory is available; raise patch.h or shrink patch.size",
+                        need as f64 / (1u64 << 30) as f64,
+                        avail as f64 / (1u64 << 30) as f64
+                    ),
+                ));
+            }
+        }
+        let threads = if threads > 0 {
+            threads
+        } else {
+            scene.simulation.threads as usize
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| SceneError::new("simulation.threads", e.to_string()))?;
+        let materials = scene.material_table();
+        let t0 = Instant::now();
+        let (lattice, voxels, layout) = pool.install(|| generate(&scene, &materials));
+        let generate_s = t0.elapsed().as_secs_f64();
+        let events = EventCounters {
+            initial_voxels: voxels.len() as u64,
+            ..Default::default()
+        };
+        Ok(Simulation {
+            scene,
+            materials,
+            state: State {
+                lattice,
+                voxels,
+                events,
+                ..Default::default()
+            },
+            layout,
+            step_index: 0,
+            time_s: 0.0,
+            times: StageTimes::default(),
+            generate_s,
+            pool,
+        })
+    }
+
+    /// Number of worker threads.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// One step of the loop (paper Fig. 3, DESIGN §4):
+    ///
+    /// 1. `water` — spawn rain on exposed surfaces, move particles, deposit water;
+    /// 2. `reactions` — saturated iron → rust, saturated space below 0 °C → ice;
+    /// 3. `expansion` — growth scales rest lengths (eigenstrain);
+    /// 4. `springs` — relax the spring network under growth and gravity;
+    /// 5. `breakage` — overstretched springs break, leaving crack points;
+    /// 6. `cracks` — cluster and merge crack points into cracks;
+    /// 7. `connectivity` — voxels cut off from every fixed voxel become loose;
+    /// 8. `growth` — swelling voxels with room instantiate new voxels;
+    /// 9. `falling` — loose pieces with clear access to the exterior fall.
+    pub fn step(&mut self) {
+        let dt = self.scene.simulation.dt;
+        let (phase_index, phase) = phase_at(&self.scene.climate, self.time_s);
+        let ctx = StepContext {
+            scene: &self.scene,
+            materials: &self.materials,
+            step: self.step_index,
+            time_s: self.time_s,
+            dt,
+            phase,
+            phase_index,
+            seed: self.scene.simulation.seed,
+        };
+        let state = &mut self.state;
+        let times = &mut self.times;
+        self.pool.install(|| {
+            let stages: [fn(&mut State, &StepContext); 9] = [
+                water::run,
+                reactions::run,
+                expansion::run,
+                springs::run,
+                breakage::run,
+                cracks::run,
+                connectivity::run,
+                growth::run,
+                falling::run,
+            ];
+            for (i, stage) in stages.iter().enumerate() {
+                let t0 = Instant::now();
+                stage(state, &ctx);
+                times.record(i, t0.elapsed());
+            }
+        });
+        self.step_index += 1;
+        self.time_s += dt;
+    }
+
+    /// Voxels of each material still in the wall.
+    pub fn voxel_counts(&self) -> [u64; MATERIAL_COUNT] {
+        let v = &self.state.voxels;
+        let mut counts = [0u64; MATERIAL_COUNT];
+        for i in 0..v.len() {
+            if v.flags[i] & FALLEN == 0 {
+                counts[v.material[i] as usize] += 1;
+            }
+        }
+        counts
+    }
+
+    /// Water held in the wall, litres.
+    pub fn water_held_l(&self) -> f64 {
+        let v = &self.state.voxels;
+        let vol_l = self.scene.patch.h.powi(3) * 1000.0;
+        let mut total = 0.0;
+        for i in 0..v.len() {
+            if v.flags[i] & FALLEN == 0 {
+                let theta_s = self.materials.by_code(v.material[i]).theta_s;
+                total += v.saturation[i] as f64 * theta_s * vol_l;
+            }
+        }
+        total
+    }
+
+    /// The current stats row: ordered (column, value) pairs. Columns are never renamed;
+    /// later stages add columns.
+    pub fn stats(&self) -> Vec<(String, f64)> {
+        let mut row: Vec<(String, f64)> = vec![
+            ("step".into(), self.step_index as f64),
+            ("time_s".into(), self.time_s),
+        ];
+        let counts = self.voxel_counts();
+        for m in MaterialId::ALL {
+            row.push((format!("voxels_{}", m.name()), counts[m.index()] as f64));
+        }
+        let e = &self.state.events;
+        let w = &self.state.water;
+        row.push(("water_held_l".into(), self.water_held_l()));
+        row.push(("rain_in_l".into(), w.rain_in_l));
+        row.push(("runoff_l".into(), w.runoff_l));
+        row.push(("drained_l".into(), w.drained_l));
+        row.push(("evaporated_l".into(), w.evaporated_l));
+        row.push((
+            "springs_intact".into(),
+            self.state.voxels.intact_springs() as f64,
+        ));
+        row.push(("springs_broken".into(), e.springs_broken as f64));
+        row.push(("cracks".into(), 0.0));
+        row.push(("fallen_voxels".into(), e.fallen_voxels as f64));
+        row.push(("created_voxels".into(), e.created_voxels as f64));
+        for (i, s) in STAGES.iter().enumerate() {
+            row.push((format!("ms_{s}"), self.times.last[i].as_secs_f64() * 1000.0));
+        }
+        row
+    }
+
+    /// A digest of the whole state: equal digests mean bit-identical states.
+    pub fn digest(&self) -> u64 {
+        let v = &self.state.voxels;
+        let flat = |a: &[[f32; 3]]| -> Vec<f32> { a.iter().flatten().copied().collect() };
+        let parts = [
+            digest::bytes(1, &v.material),
+            digest::bytes(2, &v.flags),
+            digest::words(3, &v.piece),
+            digest::words(4, &v.cell),
+            digest::floats(5, &flat(&v.pos)),
+            digest::floats(6, &flat(&v.vel)),
+            digest::floats(7, &v.saturation),
+            digest::floats(8, &v.growth),
+            digest::floats(9, &v.energy),
+            digest::words(10, &v.springs),
+            digest::words(11, &self.state.lattice.occupancy),
+            self.step_index,
+            self.time_s.to_bits(),
+        ];
+        parts
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, &p| crate::rng::mix64(h ^ p))
+    }
+
+    /// Bytes of state per voxel, lattice included.
+    pub fn bytes_per_voxel(&self) -> f64 {
+        let bytes = self.state.voxels.heap_bytes() + self.state.lattice.occupancy.capacity() * 4;
+        bytes as f64 / self.state.voxels.len().max(1) as f64
+    }
+}

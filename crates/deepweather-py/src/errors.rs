@@ -1,0 +1,40 @@
+//! The exception tree: `DeepweatherError` ⊃ `SceneError`, `OutputError`.
+
+use pyo3::create_exception;
+use pyo3::exceptions::PyException;
+use pyo3::prelude::*;
+
+create_exception!(
+    _core,
+    DeepweatherError,
+    PyException,
+    "Base of every deepweather error."
+);
+create_exception!(
+    _core,
+    SceneError,
+    DeepweatherError,
+    "A scene is malformed or out of range; args are (message, key_path)."
+);
+create_exception!(
+    _core,
+    OutputError,
+    DeepweatherError,
+    "An output could not be written."
+);
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("DeepweatherError", py.get_type::<DeepweatherError>())?;
+    m.add("SceneError", py.get_type::<SceneError>())?;
+    m.add("OutputError", py.get_type::<OutputError>())?;
+    Ok(())
+}
+
+pub fn scene_err(e: deepweather_core::SceneError) -> PyErr {
+    SceneError::new_err((e.to_string(), e.path.clone()))
+}
+
+pub fn output_err(e: deepweather_core::OutputError) -> PyErr {
+    OutputError::new_err(e.to_string())
+}
