@@ -398,9 +398,18 @@ pub const BYTES_PER_VOXEL: u64 = crate::voxel::BYTES_PER_VOXEL as u64;
 impl Scene {
     /// Parses TOML text, applies `overrides` (dotted key path, TOML value text) and validates.
     pub fn from_toml_str(text: &str, overrides: &[(String, String)]) -> Result<Scene, SceneError> {
-        let mut table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| SceneError::new("(toml)", one_line(&e.to_string())))?;
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let at = match e.span() {
+                Some(span) => {
+                    let before = &text[..span.start.min(text.len())];
+                    let line = before.matches('\n').count() + 1;
+                    let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+                    format!("line {line}, column {col}: ")
+                }
+                None => String::new(),
+            };
+            SceneError::new("(toml)", format!("syntax error at {at}{}", one_line(e.message())))
+        })?;
         for (key, value) in overrides {
             apply_override(&mut table, key, value)?;
         }
@@ -435,7 +444,13 @@ impl Scene {
             } else {
                 path
             };
-            SceneError::new(path, one_line(&e.inner().to_string()))
+            let msg = one_line(&e.inner().to_string());
+            // The toml deserializer appends " in `path`"; the path is already in front.
+            let msg = match msg.rfind(" in `") {
+                Some(i) if msg.ends_with('`') => msg[..i].to_string(),
+                _ => msg,
+            };
+            SceneError::new(path, msg)
         })?;
         scene.validate()?;
         Ok(scene)
@@ -960,12 +975,34 @@ fn finite(path: &str, v: f64) -> Result<(), SceneError> {
     }
 }
 
+/// A number as people write it: up to 6 significant digits, exponent form when tiny or huge.
+pub fn num(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    if v.abs() < 1e-4 || v.abs() >= 1e9 {
+        return format!("{v:e}");
+    }
+    let digits = (5 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 fn range(path: &str, v: f64, lo: f64, hi: f64, what: &str) -> Result<(), SceneError> {
     finite(path, v)?;
     if v < lo || v > hi {
         return Err(SceneError::new(
             path,
-            format!("{v} is out of range: allowed {lo} to {hi} ({what})"),
+            format!(
+                "{} is out of range: allowed {} to {} ({what})",
+                num(v),
+                num(lo),
+                num(hi)
+            ),
         ));
     }
     Ok(())

@@ -78,6 +78,12 @@ impl PySimulation {
         self.inner.state.voxels.len()
     }
 
+    /// Voxels at generation.
+    #[getter]
+    fn initial_voxel_count(&self) -> u64 {
+        self.inner.state.events.initial_voxels
+    }
+
     /// Intact springs.
     #[getter]
     fn spring_count(&self) -> u64 {

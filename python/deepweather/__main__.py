@@ -1,0 +1,3 @@
+from deepweather.cli import main
+
+main()
