@@ -86,7 +86,7 @@ pub fn surface_mesh(
             continue;
         }
         let p = voxels.pos[v];
-        for k in 0..6 {
+        for (k, corners) in FACE_CORNERS.iter().enumerate() {
             if !face_visible(lattice, voxels, v, k) {
                 continue;
             }
@@ -95,7 +95,7 @@ pub fn surface_mesh(
             let [dx, dy, dz] = crate::lattice::OFFSETS[k];
             let normal = [dx as f32, dy as f32, -(dz as f32)];
             // Patch → glTF flips z, which mirrors; reverse the winding to stay outward-facing.
-            for c in FACE_CORNERS[k].iter().rev() {
+            for c in corners.iter().rev() {
                 let x = p[0] + (c[0] - 0.5) * h;
                 let y = p[1] + (c[1] - 0.5) * h;
                 let z = p[2] + (c[2] - 0.5) * h;

@@ -408,7 +408,10 @@ impl Scene {
                 }
                 None => String::new(),
             };
-            SceneError::new("(toml)", format!("syntax error at {at}{}", one_line(e.message())))
+            SceneError::new(
+                "(toml)",
+                format!("syntax error at {at}{}", one_line(e.message())),
+            )
         })?;
         for (key, value) in overrides {
             apply_override(&mut table, key, value)?;
