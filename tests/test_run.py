@@ -91,3 +91,29 @@ def test_threads_do_not_change_results():
     a.step(10)
     b.step(10)
     assert a.digest() == b.digest()
+
+
+def test_cutaway_export_shows_what_lies_behind(tmp_path):
+    """Hiding the plaster exposes the brick faces behind it; the mesh of the rest stays closed."""
+    sim = dw.Simulation(dw.presets.load("small-wall"))
+    sim.export_glb(tmp_path / "full.glb")
+    sim.export_glb(tmp_path / "cut.glb", hide=["lime_plaster"])
+    full = trimesh.load(tmp_path / "full.glb")
+    cut = trimesh.load(tmp_path / "cut.glb")
+    assert "lime_plaster" not in {g.visual.material.name for g in cut.geometry.values()}
+    bricks_full = sum(len(g.faces) for g in full.geometry.values() if g.visual.material.name == "brick")
+    bricks_cut = sum(len(g.faces) for g in cut.geometry.values() if g.visual.material.name == "brick")
+    assert bricks_cut > bricks_full
+    with pytest.raises(dw.OutputError, match="unknown material `glass`"):
+        sim.export_glb(tmp_path / "x.glb", hide=["glass"])
+
+
+def test_preview_png_shows_the_wall(small_run, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "deepweather", "preview", str(small_run[0]), "--out", str(tmp_path / "p.png"), "--size", "200x200"],
+                       capture_output=True, text=True, check=True)
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(tmp_path / "p.png")[..., :3]
+    background = img[0, 0]
+    covered = (np.abs(img - background).sum(axis=2) > 0.05).mean()
+    assert 0.2 < covered < 0.95, covered

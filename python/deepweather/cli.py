@@ -132,6 +132,35 @@ def info(
 
 
 @app.command()
+@handles_errors
+def preview(
+    target: Path = typer.Argument(..., help="A run folder (its last frame) or a .glb file."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="PNG to write (default: next to the frame)."),
+    size: str = typer.Option("1024x1024", "--size", help="WxH pixels."),
+):
+    """A quick-look PNG of a frame (orthographic, no Blender needed)."""
+    from deepweather.preview import render_glb
+
+    if target.is_dir():
+        frames = sorted((target / "frames").glob("[0-9]*[0-9].glb"))
+        if not frames:
+            fail(f"{target}: no frames/NNNNNN.glb in this folder")
+        glb = frames[-1]
+    elif target.suffix == ".glb" and target.exists():
+        glb = target
+    else:
+        fail(f"{target}: not a run folder or .glb file")
+    try:
+        w, h = (int(x) for x in size.lower().split("x"))
+        assert 16 <= w <= 8192 and 16 <= h <= 8192
+    except (ValueError, AssertionError):
+        fail(f"--size {size}: expected WxH with each 16–8192, e.g. 1024x768")
+    png = out or glb.with_suffix(".png")
+    render_glb(glb, png, size=(w, h))
+    out_console.print(f"wrote {png}", highlight=False)
+
+
+@app.command()
 def presets():
     """List the presets, one line each."""
     for name, desc in _core.presets():

@@ -144,9 +144,10 @@ class Simulation:
         """A digest of the whole state (16 hex digits): equal digests, identical states."""
         return self._core.digest()
 
-    def export_glb(self, path: str | os.PathLike) -> None:
-        """Writes the voxel surface mesh (Y-up, exterior facing +Z, one material per type)."""
-        self._core.export_glb(os.fspath(path))
+    def export_glb(self, path: str | os.PathLike, hide: list[str] | tuple[str, ...] = ()) -> None:
+        """Writes the voxel surface mesh (Y-up, exterior facing +Z, one material per type);
+        materials in ``hide`` are left out as if they were air (a cutaway)."""
+        self._core.export_glb(os.fspath(path), list(hide))
 
     def __repr__(self) -> str:
         return f"Simulation({self.scene.source!r}, step={self.step_index}, voxels={self.voxel_count})"

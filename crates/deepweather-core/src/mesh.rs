@@ -52,9 +52,16 @@ const FACE_CORNERS: [[[f32; 3]; 4]; 6] = [
 ];
 
 /// Whether voxel `v`'s face `k` (0..6) is on the surface: the neighbour cell is outside the
-/// lattice, empty, holds a fallen or invisible voxel, or the spring across the face is broken.
+/// lattice, empty, holds a fallen, invisible or excluded voxel, or the spring across the face
+/// is broken.
 #[inline]
-fn face_visible(lattice: &Lattice, voxels: &VoxelSet, v: usize, k: usize) -> bool {
+fn face_visible(
+    lattice: &Lattice,
+    voxels: &VoxelSet,
+    v: usize,
+    k: usize,
+    include: &impl Fn(usize) -> bool,
+) -> bool {
     if voxels.springs[v] & (1 << k) == 0 {
         return true;
     }
@@ -65,12 +72,14 @@ fn face_visible(lattice: &Lattice, voxels: &VoxelSet, v: usize, k: usize) -> boo
             w == EMPTY
                 || voxels.flags[w as usize] & FALLEN != 0
                 || voxels.material[w as usize] == MaterialId::Space as u8
+                || !include(w as usize)
         }
     }
 }
 
 /// The voxel surface mesh of the voxels for which `include(v)` holds, one mesh per material
-/// present. Positions are the displaced voxel centres ± h/2.
+/// present; excluded voxels count as air, so the mesh of any subset is closed. Positions are
+/// the displaced voxel centres ± h/2.
 pub fn surface_mesh(
     lattice: &Lattice,
     voxels: &VoxelSet,
@@ -87,7 +96,7 @@ pub fn surface_mesh(
         }
         let p = voxels.pos[v];
         for (k, corners) in FACE_CORNERS.iter().enumerate() {
-            if !face_visible(lattice, voxels, v, k) {
+            if !face_visible(lattice, voxels, v, k, &include) {
                 continue;
             }
             let mesh = &mut meshes[m];

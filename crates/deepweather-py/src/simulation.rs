@@ -228,11 +228,30 @@ impl PySimulation {
         format!("{:016x}", self.inner.digest())
     }
 
-    /// Writes the voxel surface mesh of the wall (fallen voxels excluded) as a GLB file.
-    fn export_glb(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+    /// Writes the voxel surface mesh of the wall (fallen voxels excluded) as a GLB file;
+    /// materials named in `hide` are left out as if they were air (a cutaway).
+    #[pyo3(signature = (path, hide = Vec::new()))]
+    fn export_glb(
+        &self,
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        hide: Vec<String>,
+    ) -> PyResult<()> {
+        let mut hidden = [false; deepweather_core::material::MATERIAL_COUNT];
+        for name in &hide {
+            let m = deepweather_core::MaterialId::from_name(name).ok_or_else(|| {
+                crate::errors::OutputError::new_err(format!(
+                    "hide: unknown material `{name}`; known: {}",
+                    deepweather_core::MaterialId::names_list()
+                ))
+            })?;
+            hidden[m.index()] = true;
+        }
         let s = &self.inner.state;
         py.allow_threads(|| {
-            let meshes = surface_mesh(&s.lattice, &s.voxels, |v| s.voxels.in_wall(v));
+            let meshes = surface_mesh(&s.lattice, &s.voxels, |v| {
+                s.voxels.in_wall(v) && !hidden[s.voxels.material[v] as usize]
+            });
             write_glb(&path, &meshes)
         })
         .map_err(output_err)
