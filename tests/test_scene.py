@@ -55,7 +55,7 @@ BAD = [
     ("up parallel to normal", GOOD.replace("h = 0.005", "h = 0.005\nup = [0.0, 0.0, 1.0]"),
      "patch.up: [0.0, 0.0, 1.0] must be perpendicular to patch.normal [0.0, 0.0, 1.0] (cosine 1.000)"),
     ("enormous lattice", GOOD.replace("size = [0.1, 0.1, 0.05]", "size = [100.0, 100.0, 1.0]"),
-     "patch: 20000×20000×206 = 82400000000 lattice cells is more than the 400000000 allowed; raise patch.h or shrink patch.size"),
+     "patch: 20000×20000×206 = 82400000000 lattice cells is more than the 4000000000 allowed; raise patch.h or shrink patch.size"),
     ("not utf-8", None, "(file): not UTF-8 text (invalid byte at offset 3)"),
 ]
 

@@ -11,12 +11,13 @@ plaster, concrete and bricks fall off (Verhulst et al., *Deep weathering effects
     10.0
 """
 
-from deepweather._core import DeepweatherError, OutputError, SceneError, __version__
+from deepweather._core import CheckpointError, DeepweatherError, OutputError, SceneError, __version__
 from deepweather.scene import Scene
 from deepweather.simulation import STAGES, MATERIALS, Simulation
 from deepweather import presets
 
 __all__ = [
+    "CheckpointError",
     "DeepweatherError",
     "OutputError",
     "SceneError",

@@ -18,6 +18,7 @@ from rich.table import Table
 
 from deepweather import _core
 from deepweather._core import DeepweatherError
+from deepweather.run import Interrupted
 from deepweather.scene import Scene, parse_overrides
 
 app = typer.Typer(
@@ -46,6 +47,8 @@ def handles_errors(fn):
             return fn(*args, **kwargs)
         except DeepweatherError as e:
             fail(str(e.args[0]) if e.args else str(e))
+        except Interrupted as e:
+            fail(str(e), 130)
         except KeyboardInterrupt:
             fail("interrupted", 130)
 
@@ -67,12 +70,33 @@ def run(
     set_: Optional[List[str]] = SetOpt,
     digest: bool = typer.Option(False, "--digest", help="Print the final state digest as the last line."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output folder."),
 ):
-    """Simulate a scene into an output folder (frames, stats.csv, summary.json)."""
+    """Simulate a scene into an output folder (frames, stats.csv, checkpoint, summary.json)."""
     from deepweather.run import run as run_scene
 
     s = load_scene(scene, set_)
-    summary = run_scene(s, out, steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console)
+    summary = run_scene(s, out, steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console, overwrite=overwrite)
+    report(summary, out, digest)
+
+
+@app.command()
+@handles_errors
+def resume(
+    out: Path = typer.Argument(..., metavar="DIR", help="The output folder of an interrupted run."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=0, help="Steps in total (default: the run's simulation.steps)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=0),
+    digest: bool = typer.Option(False, "--digest", help="Print the final state digest as the last line."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+):
+    """Continue a run from its last checkpoint (bit-identical to an uninterrupted run)."""
+    from deepweather.run import resume as resume_run
+
+    summary = resume_run(out, steps=steps, threads=threads, progress=not quiet, console=err_console)
+    report(summary, out, digest)
+
+
+def report(summary: dict, out: Path, digest: bool) -> None:
     f = summary["final"]
     out_console.print(
         f"{summary['steps']} steps ({summary['simulated_time_h']:.2f} h simulated) in {summary['wall_s']:.1f} s; "

@@ -29,6 +29,18 @@ class Simulation:
         self.scene = scene
         self._core = _core.Simulation(scene._core, seed=seed, threads=threads or 0)
 
+    @classmethod
+    def from_checkpoint(cls, scene: Scene, path: str | os.PathLike, threads: int | None = None) -> "Simulation":
+        """Continues a run from a checkpoint written by :meth:`save_checkpoint` for ``scene``."""
+        self = cls.__new__(cls)
+        self.scene = scene
+        self._core = _core.Simulation.from_checkpoint(scene._core, os.fspath(path), threads=threads or 0)
+        return self
+
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
+        """Writes the whole state to ``path`` atomically (magic, version, scene hash, CRC-32)."""
+        self._core.save_checkpoint(os.fspath(path))
+
     def step(self, n: int = 1) -> None:
         """Advances ``n`` steps (the GIL is released meanwhile)."""
         self._core.step(int(n))

@@ -14,7 +14,7 @@ use crate::scene::{Axis, Bond, Face, InsertParams, Scene};
 use crate::voxel::{VoxelSet, FIXED};
 
 /// A pipe placed in the wall (explicit or drawn at random), in patch coordinates.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PlacedPipe {
     pub material: MaterialId,
     pub axis: Axis,
@@ -25,7 +25,7 @@ pub struct PlacedPipe {
 }
 
 /// What the generator decided, besides the voxels.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Layout {
     /// Pipes actually placed.
     pub pipes: Vec<PlacedPipe>,

@@ -51,7 +51,7 @@ pub fn rest_factor(k: usize) -> f32 {
 }
 
 /// The occupancy grid and its geometry.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Lattice {
     pub nx: usize,
     pub ny: usize,

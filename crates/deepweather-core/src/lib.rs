@@ -23,6 +23,7 @@
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
 pub mod breakage;
+pub mod checkpoint;
 pub mod climate;
 pub mod connectivity;
 pub mod cracks;
@@ -45,6 +46,7 @@ pub mod stats;
 pub mod voxel;
 pub mod water;
 
+pub use checkpoint::CheckpointError;
 pub use error::{OutputError, SceneError};
 pub use lattice::Lattice;
 pub use material::{MaterialId, MaterialParams, MaterialTable};

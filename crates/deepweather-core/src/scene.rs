@@ -387,8 +387,8 @@ impl Default for Scene {
     }
 }
 
-/// Largest lattice a scene may ask for, cells (a sanity bound; memory is checked separately).
-pub const MAX_CELLS: u64 = 400_000_000;
+/// Largest lattice a scene may ask for, cells (u32 cell indices; memory is checked separately).
+pub const MAX_CELLS: u64 = 4_000_000_000;
 
 /// Bytes the state needs per lattice cell and per voxel (see `docs/PERFORMANCE.md`).
 pub const BYTES_PER_CELL: u64 = 4;

@@ -65,12 +65,15 @@ impl Simulation {
         let need = scene.memory_estimate_bytes();
         if let Some(avail) = available_memory_bytes() {
             if need > avail {
+                // Memory scales as 1/h³: the smallest voxel that fits.
+                let h_min = scene.patch.h * (need as f64 / avail as f64).cbrt() * 1.01;
                 return Err(SceneError::new(
                     "patch",
                     format!(
-                        "the state needs about {:.1} GiB but only {:.1} GiB of memory is available; raise patch.h or shrink patch.size",
+                        "the state needs about {:.1} GiB but only {:.1} GiB of memory is available; use patch.h ≥ {} m or a smaller patch.size",
                         need as f64 / (1u64 << 30) as f64,
-                        avail as f64 / (1u64 << 30) as f64
+                        avail as f64 / (1u64 << 30) as f64,
+                        crate::scene::num(h_min)
                     ),
                 ));
             }
@@ -108,6 +111,59 @@ impl Simulation {
             generate_s,
             pool,
         })
+    }
+
+    /// Continues a run from checkpoint bytes written by [`Simulation::checkpoint_bytes`] for
+    /// the same scene (`path` names the file in messages).
+    pub fn from_checkpoint(
+        scene: Scene,
+        bytes: &[u8],
+        path: &str,
+        threads: usize,
+    ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
+        let snap = crate::checkpoint::decode(&scene, bytes, path)?;
+        let threads = if threads > 0 {
+            threads
+        } else {
+            scene.simulation.threads as usize
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| crate::checkpoint::CheckpointError::Decode {
+                path: path.to_string(),
+                message: e.to_string(),
+            })?;
+        Ok(Simulation {
+            materials: scene.material_table(),
+            scene,
+            state: snap.state,
+            layout: snap.layout,
+            step_index: snap.step_index,
+            time_s: snap.time_s,
+            times: StageTimes::default(),
+            generate_s: 0.0,
+            pool,
+        })
+    }
+
+    /// The whole state as checkpoint bytes (see [`crate::checkpoint`]).
+    pub fn checkpoint_bytes(&self) -> Vec<u8> {
+        let snap = crate::checkpoint::Snapshot {
+            step_index: self.step_index,
+            time_s: self.time_s,
+            state: self.state.clone(),
+            layout: self.layout.clone(),
+        };
+        crate::checkpoint::encode(&self.scene, &snap)
+    }
+
+    /// Writes a checkpoint to `path` atomically.
+    pub fn save_checkpoint(
+        &self,
+        path: &std::path::Path,
+    ) -> Result<(), crate::checkpoint::CheckpointError> {
+        crate::checkpoint::write_atomic(path, &self.checkpoint_bytes())
     }
 
     /// Number of worker threads.

@@ -1,12 +1,14 @@
 //! The mutable state of a run: lattice, voxels, and the ledgers the stages keep.
 //! The pipeline (`Simulation::step`) owns only this and scratch buffers.
 
-use crate::lattice::Lattice;
+use serde::{Deserialize, Serialize};
+
+use crate::lattice::{Lattice, EMPTY};
 use crate::voxel::VoxelSet;
 
 /// Water bookkeeping, litres since the start (DESIGN §5):
 /// rain in = held + in flight + run-off + drained + evaporated.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct WaterLedger {
     pub rain_in_l: f64,
     pub runoff_l: f64,
@@ -17,7 +19,7 @@ pub struct WaterLedger {
 }
 
 /// Counters of mechanical events since the start.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EventCounters {
     /// Voxels at generation.
     pub initial_voxels: u64,
@@ -32,7 +34,7 @@ pub struct EventCounters {
 }
 
 /// Everything that changes during a run.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct State {
     pub lattice: Lattice,
     pub voxels: VoxelSet,
@@ -43,5 +45,66 @@ pub struct State {
 impl Default for Lattice {
     fn default() -> Self {
         Lattice::new(0, 0, 0, 0, 1.0)
+    }
+}
+
+impl State {
+    /// Checks the invariants a decoded state must satisfy before it is used: arrays of equal
+    /// length, the lattice size matching its dimensions, and lattice and voxels pointing at each
+    /// other. Returns what is wrong.
+    pub fn check_consistent(&self) -> Result<(), String> {
+        let v = &self.voxels;
+        let n = v.material.len();
+        let lens = [
+            v.flags.len(),
+            v.piece.len(),
+            v.cell.len(),
+            v.pos.len(),
+            v.vel.len(),
+            v.saturation.len(),
+            v.growth.len(),
+            v.energy.len(),
+            v.springs.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
+            return Err(format!(
+                "voxel arrays of different lengths ({n} materials, {lens:?})"
+            ));
+        }
+        let l = &self.lattice;
+        let cells =
+            l.nx.checked_mul(l.ny)
+                .and_then(|c| c.checked_mul(l.nz + l.margin));
+        if cells != Some(l.occupancy.len()) {
+            return Err(format!(
+                "lattice {}×{}×{} does not match its {} cells",
+                l.nx,
+                l.ny,
+                l.nz + l.margin,
+                l.occupancy.len()
+            ));
+        }
+        if !(l.h.is_finite() && l.h > 0.0) {
+            return Err(format!("lattice spacing {} is not positive", l.h));
+        }
+        if v.material
+            .iter()
+            .any(|&m| crate::material::MaterialId::from_u8(m).is_none())
+        {
+            return Err("unknown material code".into());
+        }
+        for (id, &c) in v.cell.iter().enumerate() {
+            if c as usize >= l.occupancy.len() {
+                return Err(format!("voxel {id} has home cell {c} outside the lattice"));
+            }
+        }
+        for (c, &id) in l.occupancy.iter().enumerate() {
+            if id != EMPTY && (id as usize >= n || v.cell[id as usize] as usize != c) {
+                return Err(format!(
+                    "cell {c} points at voxel {id}, which is not homed there"
+                ));
+            }
+        }
+        Ok(())
     }
 }

@@ -27,7 +27,7 @@ pub const BYTES_PER_VOXEL: usize = 1 + 1 + 4 + 4 + 12 + 12 + 4 + 4 + 4 + 4;
 pub type VoxelId = u32;
 
 /// All voxels of a run.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VoxelSet {
     /// Material code (`MaterialId as u8`).
     pub material: Vec<u8>,

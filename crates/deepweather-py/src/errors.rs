@@ -1,4 +1,4 @@
-//! The exception tree: `DeepweatherError` ⊃ `SceneError`, `OutputError`.
+//! The exception tree: `DeepweatherError` ⊃ `SceneError`, `OutputError`, `CheckpointError`.
 
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
@@ -22,12 +22,19 @@ create_exception!(
     DeepweatherError,
     "An output could not be written."
 );
+create_exception!(
+    _core,
+    CheckpointError,
+    DeepweatherError,
+    "A checkpoint is missing, truncated, corrupted, or from another scene or format version."
+);
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("DeepweatherError", py.get_type::<DeepweatherError>())?;
     m.add("SceneError", py.get_type::<SceneError>())?;
     m.add("OutputError", py.get_type::<OutputError>())?;
+    m.add("CheckpointError", py.get_type::<CheckpointError>())?;
     Ok(())
 }
 
@@ -37,4 +44,8 @@ pub fn scene_err(e: deepweather_core::SceneError) -> PyErr {
 
 pub fn output_err(e: deepweather_core::OutputError) -> PyErr {
     OutputError::new_err(e.to_string())
+}
+
+pub fn checkpoint_err(e: deepweather_core::CheckpointError) -> PyErr {
+    CheckpointError::new_err(e.to_string())
 }

@@ -7,7 +7,7 @@ use deepweather_core::Simulation;
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::{output_err, scene_err};
+use crate::errors::{checkpoint_err, output_err, scene_err};
 use crate::scene::PyScene;
 
 /// A run of a scene.
@@ -35,6 +35,32 @@ impl PySimulation {
             .allow_threads(|| Simulation::new(s, threads))
             .map_err(scene_err)?;
         Ok(PySimulation { inner })
+    }
+
+    /// Continues a run from the checkpoint file at `path`, which must belong to `scene`.
+    #[staticmethod]
+    #[pyo3(signature = (scene, path, threads = 0))]
+    fn from_checkpoint(
+        py: Python<'_>,
+        scene: &PyScene,
+        path: std::path::PathBuf,
+        threads: usize,
+    ) -> PyResult<Self> {
+        let s = scene.inner.clone();
+        let inner = py
+            .allow_threads(|| {
+                let bytes = deepweather_core::checkpoint::read(&path)?;
+                Simulation::from_checkpoint(s, &bytes, &path.display().to_string(), threads)
+            })
+            .map_err(checkpoint_err)?;
+        Ok(PySimulation { inner })
+    }
+
+    /// Writes a checkpoint of the whole state to `path` atomically.
+    fn save_checkpoint(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let sim = &self.inner;
+        py.allow_threads(|| sim.save_checkpoint(&path))
+            .map_err(checkpoint_err)
     }
 
     /// Advances `n` steps, with the GIL released.

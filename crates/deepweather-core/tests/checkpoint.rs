@@ -1,0 +1,68 @@
+//! Checkpoints restore the state bit for bit, and every kind of damage is refused.
+
+use deepweather_core::checkpoint::FORMAT_VERSION;
+use deepweather_core::{preset, CheckpointError, Scene, Simulation};
+
+fn scene(overrides: &[(&str, &str)]) -> Scene {
+    let o: Vec<(String, String)> = overrides
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    Scene::from_toml_str(preset("small-wall").unwrap(), &o).unwrap()
+}
+
+/// Resuming at step k and running to n gives the digest of the uninterrupted run to n.
+#[test]
+fn resume_is_bit_identical() {
+    let s = scene(&[]);
+    let mut full = Simulation::new(s.clone(), 1).unwrap();
+    let mut part = Simulation::new(s.clone(), 2).unwrap();
+    for _ in 0..30 {
+        full.step();
+    }
+    for _ in 0..12 {
+        part.step();
+    }
+    let bytes = part.checkpoint_bytes();
+    let mut resumed = Simulation::from_checkpoint(s, &bytes, "mem", 2).unwrap();
+    assert_eq!(resumed.digest(), part.digest());
+    for _ in 12..30 {
+        resumed.step();
+    }
+    assert_eq!(resumed.digest(), full.digest());
+}
+
+#[test]
+fn damaged_checkpoints_are_refused() {
+    let s = scene(&[]);
+    let sim = Simulation::new(s.clone(), 1).unwrap();
+    let good = sim.checkpoint_bytes();
+    let load = |b: &[u8]| {
+        Simulation::from_checkpoint(s.clone(), b, "ck", 1)
+            .err()
+            .expect("refused")
+    };
+
+    assert!(matches!(
+        load(&good[..good.len() - 1]),
+        CheckpointError::Truncated { .. }
+    ));
+    assert!(matches!(load(&good[..5]), CheckpointError::Magic { .. }));
+    let mut flipped = good.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 1;
+    assert!(matches!(load(&flipped), CheckpointError::Checksum { .. }));
+    let mut version = good.clone();
+    version[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
+    assert!(matches!(load(&version), CheckpointError::Version { .. }));
+    let other = scene(&[("simulation.dt", "0.25")]);
+    assert!(matches!(
+        Simulation::from_checkpoint(other, &good, "ck", 1)
+            .err()
+            .unwrap(),
+        CheckpointError::Scene { .. }
+    ));
+    // Steps and threads are not part of the scene's identity.
+    let longer = scene(&[("simulation.steps", "99999"), ("simulation.threads", "2")]);
+    assert!(Simulation::from_checkpoint(longer, &good, "ck", 1).is_ok());
+}
