@@ -14,6 +14,7 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from deepweather import _core
@@ -36,7 +37,7 @@ SetOpt = typer.Option(None, "--set", metavar="KEY=VALUE", help="Override a scene
 
 def fail(message: str, code: int = 2) -> None:
     """Prints one line to stderr and exits."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, markup=True, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -103,7 +104,7 @@ def report(summary: dict, out: Path, digest: bool) -> None:
         f"{int(f['springs_broken'])} springs broken, {int(f['fallen_voxels'])} voxels fallen",
         highlight=False,
     )
-    out_console.print(f"results in {Path(out).resolve()}", highlight=False)
+    out_console.print(f"results in {Path(out).resolve()}", highlight=False, markup=False)
     if digest:
         print(summary["digest"])
 
@@ -139,7 +140,7 @@ def info(
     if as_json:
         print(json.dumps(data))
         return
-    out_console.print(f"[bold]{s.source}[/] — {s.description}", highlight=False)
+    out_console.print(f"[bold]{escape(s.source)}[/] — {escape(s.description)}", highlight=False)
     t = Table()
     t.add_column("material")
     t.add_column("voxels", justify="right")
@@ -181,7 +182,7 @@ def preview(
         fail(f"--size {size}: expected WxH with each 16–8192, e.g. 1024x768")
     png = out or glb.with_suffix(".png")
     render_glb(glb, png, size=(w, h))
-    out_console.print(f"wrote {png}", highlight=False)
+    out_console.print(f"wrote {png}", highlight=False, markup=False)
 
 
 @app.command()
