@@ -91,14 +91,18 @@ pub fn scene_hash(scene: &Scene) -> u64 {
 
 /// Serialises a snapshot into checkpoint bytes.
 pub fn encode(scene: &Scene, snapshot: &Snapshot) -> Vec<u8> {
-    let payload = bincode::serialize(snapshot).expect("state serialises");
+    frame(scene, &bincode::serialize(snapshot).expect("state serialises"))
+}
+
+/// Puts the header (magic, version, scene hash, length, CRC-32) in front of a payload.
+pub fn frame(scene: &Scene, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER + payload.len());
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
     out.extend_from_slice(&scene_hash(scene).to_le_bytes());
     out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(payload);
     out
 }
 
