@@ -23,7 +23,7 @@ lint:
 	PYO3_PYTHON=$(abspath $(PY)) cargo clippy -p deepweather-py -- -D warnings
 
 rust-test:
-	cargo test --release -p deepweather-core
+	cargo test -p deepweather-core
 
 py-test: setup
 	$(VENV)/bin/python -m pytest -q

@@ -186,6 +186,39 @@ def preview(
 
 
 @app.command()
+@handles_errors
+def bench(
+    scene: str = typer.Argument("standard-wall", metavar="[PRESET]", help="Preset or scene file (default standard-wall)."),
+    steps: int = typer.Option(200, "--steps", min=1, help="Steps to time."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=0, help="Worker threads (0 = all cores)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    set_: Optional[List[str]] = SetOpt,
+):
+    """Time a fixed scenario (rust growth, cracking, falls) stage by stage."""
+    from deepweather.bench import bench as run_bench
+
+    r = run_bench(load_scene(scene, set_), steps=steps, threads=threads)
+    if as_json:
+        print(json.dumps(r))
+        return
+    t = Table(title=f"{r['scene']}: {r['voxels']:,} voxels, {r['springs']:,} springs, {r['threads']} threads, {r['steps']} steps")
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    fmt = lambda v, f: "–" if v is None else format(v, f)
+    t.add_row("steps/s", fmt(r["steps_per_s"], ",.1f"))
+    t.add_row("median step", fmt(r["median_step_ms"], ".2f") + " ms")
+    t.add_row("p99 step", fmt(r["p99_step_ms"], ".2f") + " ms")
+    for s, ms in r["stage_ms"].items():
+        t.add_row(f"  {s}", f"{ms:.3f} ms")
+    t.add_row("particles/s", fmt(r["particles_per_s"], ",.0f"))
+    t.add_row("spring updates/s", fmt(r["spring_updates_per_s"], ",.3g"))
+    t.add_row("generation", f"{r['generate_s']:.2f} s")
+    t.add_row("peak memory", f"{r['peak_rss_mb']:.0f} MB")
+    t.add_row("bytes/voxel", f"{r['bytes_per_voxel']:.1f}")
+    out_console.print(t)
+
+
+@app.command()
 def presets():
     """List the presets, one line each."""
     for name, desc in _core.presets():
