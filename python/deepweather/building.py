@@ -44,11 +44,13 @@ class BuildingError(DeepweatherError):
 #: Metres per model unit (``--units``).
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001, "ft": 0.3048, "in": 0.0254}
 
-#: IFC/mesh material names → deepweather materials: the first row with a keyword contained in
-#: the (lower-cased) name wins; ``--material NAME=OURS`` overrides; an exact deepweather name
-#: maps to itself. Documented in docs/MODEL.md ("Building import").
+#: IFC material names → deepweather materials: ``--material NAME=OURS`` first, then the first
+#: row with a keyword contained in the lower-cased name, then a deepweather material name as
+#: itself. "Brick" means brickwork: bricks in mortar joints (``masonry``, laid as the template's
+#: ``[masonry]`` says); ``--material Brick=brick`` gives solid brick. Documented in
+#: docs/MODEL.md ("Building import").
 MATERIAL_KEYWORDS: list[tuple[tuple[str, ...], str]] = [
-    (("cement plaster", "cement render", "cement-lime", "sand-cement", "sand cement", "stucco", "render"), "cement_plaster"),
+    (("cement_plaster", "cement plaster", "cement render", "cement-lime", "sand-cement", "sand cement", "stucco", "render"), "cement_plaster"),
     (("lime plaster", "lime render", "plaster", "gypsum", "skim"), "lime_plaster"),
     (("mortar",), "mortar"),
     (("brick", "masonry", "clay block", "clinker"), "masonry"),
@@ -434,7 +436,7 @@ def find_wall(model: Model, h: float, region=None, face_point=None, size=None, i
     depth = depth[np.isfinite(depth)]
     if len(depth) == 0:
         raise BuildingError(f"{where}: the wall surface has no back face behind it (is the wall a closed solid?)")
-    thickness = float(np.median(depth))
+    thickness = round(float(np.median(depth)), 6)
 
     # Snap the rectangle to whole voxels, centred in it.
     nx = int(math.floor((rect[1] - rect[0]) / h + 1e-6))
@@ -444,7 +446,7 @@ def find_wall(model: Model, h: float, region=None, face_point=None, size=None, i
     W, H = nx * h, ny * h
     a0 = (rect[0] + rect[1] - W) / 2
     u0 = (rect[2] + rect[3] - H) / 2
-    origin = d * n + a0 * a + u0 * u
+    origin = np.round(d * n + a0 * a + u0 * u, 9)
     patch = WallPatch(origin=origin, normal=n, up=u, across=a, width=W, height=H, thickness=thickness, h=h,
                       elements=element_names, exterior=outside, coverage=coverage)
     if face_point is not None and cands_note:
@@ -472,11 +474,11 @@ def map_material(name: str, overrides: dict[str, str] | None = None) -> str | No
         if k.lower() == name.lower():
             return v
     low = name.lower().strip()
-    if low in MATERIALS or low == "masonry":
-        return low
     for keys, ours in MATERIAL_KEYWORDS:
         if any(k in low for k in keys):
             return ours
+    if low in MATERIALS or low == "masonry":
+        return low
     return None
 
 
@@ -552,6 +554,9 @@ def _pipes(model: Model, patch: WallPatch):
         lo, hi = v[:, along].min(), v[:, along].max()
         ext = v[:, cross].max(axis=0) - v[:, cross].min(axis=0)
         od = float(ext.mean())
+        prof_r, wall_t = _pipe_profile(e, model.scale)
+        if prof_r:
+            od = 2 * prof_r
         ctr = (v[:, cross].max(axis=0) + v[:, cross].min(axis=0)) / 2
         r = od / 2
         inside = (hi > 0 and lo < length and ctr[0] - r >= -1e-9 and ctr[0] + r <= (patch.height if axis == "x" else patch.width) + 1e-9
@@ -563,7 +568,6 @@ def _pipes(model: Model, patch: WallPatch):
         if od < h:
             patch.notes.append(f"pipe `{e.name}` ({od:g} m) is thinner than a voxel: left out")
             continue
-        wall_t = _pipe_wall_thickness(e, model.scale)
         wall_t = float(np.clip(wall_t if wall_t else od / 8, h / 2, od / 2))
         mat = "iron"
         if e.entity is not None:
@@ -575,7 +579,8 @@ def _pipes(model: Model, patch: WallPatch):
         elif "lead" in e.name.lower():
             mat = "lead"
         pos = [float(np.clip(ctr[0], r, (patch.height if axis == "x" else patch.width) - r)), float(np.clip(ctr[1], r, patch.thickness - r))]
-        patch.pipes.append({"kind": "pipe", "material": mat, "axis": axis, "outer_diameter": od, "wall_thickness": wall_t, "position": pos, "element": e.name})
+        patch.pipes.append({"kind": "pipe", "material": mat, "axis": axis, "outer_diameter": round(od, 6), "wall_thickness": round(wall_t, 6),
+                            "position": [round(x, 6) for x in pos], "element": e.name})
         if lo > h or hi < length - h:
             patch.notes.append(f"pipe `{e.name}` ends inside the patch: the insert runs across the whole patch")
 
@@ -585,15 +590,18 @@ def _overlaps(v_local, patch):
     return bool(np.all(hi > 0) and lo[0] < patch.width and lo[1] < patch.height and lo[2] < patch.thickness)
 
 
-def _pipe_wall_thickness(e: Element, scale: float) -> float | None:
+def _pipe_profile(e: Element, scale: float) -> tuple[float | None, float | None]:
+    """(outer radius, wall thickness) in m from an IFC pipe's swept circle profile, if any."""
     if e.entity is None or e.entity.Representation is None:
-        return None
+        return None, None
     for rep in e.entity.Representation.Representations:
         for item in rep.Items:
             prof = getattr(item, "SweptArea", None)
             if prof is not None and prof.is_a("IfcCircleHollowProfileDef"):
-                return float(prof.WallThickness) * scale
-    return None
+                return float(prof.Radius) * scale, float(prof.WallThickness) * scale
+            if prof is not None and prof.is_a("IfcCircleProfileDef"):
+                return float(prof.Radius) * scale, None
+    return None, None
 
 
 def _fixed_faces(model: Model, patch: WallPatch):
@@ -653,6 +661,8 @@ def scene_for(patch: WallPatch, template: str, sets=(), material_map: dict[str, 
             left -= t
             if left < patch.h / 2:
                 break
+        if layers and left >= patch.h / 2:
+            layers[-1] = (layers[-1][0], layers[-1][1] + left)  # the last layer runs to the back face
         patch.layer_source = f"template `{template}` (no layer information in the model)"
     patch.layers = layers
     layer_toml = "[" + ", ".join(f'{{material = "{m}", thickness = {t!r}}}' for m, t in layers) + "]"
@@ -771,7 +781,7 @@ def weather_building(model_path, out, region=None, face_point=None, size=None, i
     from deepweather.scene import Scene
 
     console = console or Console(stderr=True)
-    say = (lambda m: console.print(m, highlight=False)) if progress else (lambda m: None)
+    say = (lambda m: console.print(m, highlight=False, soft_wrap=True)) if progress else (lambda m: None)
     t = {}
     t0 = time.perf_counter()
     h = Scene.load(template, list(sets)).h  # --set patch.h=... applies to the search too
