@@ -68,33 +68,40 @@ def render(triangles, normals, colours, size=(1024, 1024), yaw=-28.0, pitch=22.0
     out = img.reshape(-1, 3)
     x0 = np.floor(P[:, :, 0].min(1)).astype(int)
     y0 = np.floor(P[:, :, 1].min(1)).astype(int)
-    span = int(np.ceil(max((P[:, :, 0].max(1) - x0).max(), (P[:, :, 1].max(1) - y0).max()))) + 1
-    ox, oy = np.meshgrid(np.arange(span), np.arange(span))
-    ox, oy = ox.ravel(), oy.ravel()
-    chunk = max(1, 4_000_000 // (span * span))
-    for s in range(0, len(P), chunk):
-        T = P[s:s + chunk]
-        sx = x0[s:s + chunk, None] + ox[None, :] + 0.5
-        sy = y0[s:s + chunk, None] + oy[None, :] + 0.5
-        a, b, c = T[:, 0, None, :], T[:, 1, None, :], T[:, 2, None, :]
-        d = (b[..., 1] - c[..., 1]) * (a[..., 0] - c[..., 0]) + (c[..., 0] - b[..., 0]) * (a[..., 1] - c[..., 1])
-        d = np.where(np.abs(d) < 1e-12, 1e-12, d)
-        l1 = ((b[..., 1] - c[..., 1]) * (sx - c[..., 0]) + (c[..., 0] - b[..., 0]) * (sy - c[..., 1])) / d
-        l2 = ((c[..., 1] - a[..., 1]) * (sx - c[..., 0]) + (a[..., 0] - c[..., 0]) * (sy - c[..., 1])) / d
-        l3 = 1 - l1 - l2
-        inside = (l1 >= -1e-6) & (l2 >= -1e-6) & (l3 >= -1e-6) & (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
-        z = l1 * a[..., 2] + l2 * b[..., 2] + l3 * c[..., 2]
-        ti, si = np.nonzero(inside)
-        idx = (sy[ti, si].astype(int)) * w + sx[ti, si].astype(int)
-        zz = z[ti, si]
-        order = np.lexsort((-zz, idx))
-        idx, zz, ti = idx[order], zz[order], ti[order]
-        first = np.ones(len(idx), bool)
-        first[1:] = idx[1:] != idx[:-1]
-        idx, zz, ti = idx[first], zz[first], ti[first]
-        closer = zz > depth[idx]
-        depth[idx[closer]] = zz[closer]
-        out[idx[closer]] = col[s + ti[closer]]
+    # Triangles are rasterised in groups of similar pixel size (power-of-two spans), so that a
+    # few large triangles (a building's walls) do not make every small one sample a large block.
+    tspan = np.ceil(np.maximum(P[:, :, 0].max(1) - x0, P[:, :, 1].max(1) - y0)).astype(int) + 1
+    bucket = np.ceil(np.log2(np.maximum(tspan, 1))).astype(int)
+    for b_ in np.unique(bucket):
+        group = np.nonzero(bucket == b_)[0]
+        span = int(tspan[group].max())
+        ox, oy = np.meshgrid(np.arange(span), np.arange(span))
+        ox, oy = ox.ravel(), oy.ravel()
+        chunk = max(1, 4_000_000 // (span * span))
+        for s in range(0, len(group), chunk):
+            sel = group[s:s + chunk]
+            T = P[sel]
+            sx = x0[sel, None] + ox[None, :] + 0.5
+            sy = y0[sel, None] + oy[None, :] + 0.5
+            a, b, c = T[:, 0, None, :], T[:, 1, None, :], T[:, 2, None, :]
+            d = (b[..., 1] - c[..., 1]) * (a[..., 0] - c[..., 0]) + (c[..., 0] - b[..., 0]) * (a[..., 1] - c[..., 1])
+            d = np.where(np.abs(d) < 1e-12, 1e-12, d)
+            l1 = ((b[..., 1] - c[..., 1]) * (sx - c[..., 0]) + (c[..., 0] - b[..., 0]) * (sy - c[..., 1])) / d
+            l2 = ((c[..., 1] - a[..., 1]) * (sx - c[..., 0]) + (a[..., 0] - c[..., 0]) * (sy - c[..., 1])) / d
+            l3 = 1 - l1 - l2
+            inside = (l1 >= -1e-6) & (l2 >= -1e-6) & (l3 >= -1e-6) & (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
+            z = l1 * a[..., 2] + l2 * b[..., 2] + l3 * c[..., 2]
+            ti, si = np.nonzero(inside)
+            idx = (sy[ti, si].astype(int)) * w + sx[ti, si].astype(int)
+            zz = z[ti, si]
+            order = np.lexsort((-zz, idx))
+            idx, zz, ti = idx[order], zz[order], ti[order]
+            first = np.ones(len(idx), bool)
+            first[1:] = idx[1:] != idx[:-1]
+            idx, zz, ti = idx[first], zz[first], ti[first]
+            closer = zz > depth[idx]
+            depth[idx[closer]] = zz[closer]
+            out[idx[closer]] = col[sel[ti[closer]]]
     return img
 
 
