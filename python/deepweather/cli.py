@@ -190,7 +190,12 @@ def building(
             path = make(make_example, unit=units or "m")
         except (ValueError, KeyError) as e:
             fail(f"--make-example {make_example}: {e}")
-        out_console.print(f"wrote {path}", highlight=False)
+        walls = ""
+        if path.suffix.lower() == ".ifc":
+            from deepweather.testmodels import ifc_wall_ids
+
+            walls = " (walls: " + ", ".join(f"{k} {v}" for k, v in ifc_wall_ids(path).items()) + ")"
+        out_console.print(f"wrote {path}{walls}", highlight=False, soft_wrap=True)
         return
     if model is None or out is None:
         fail("give a MODEL and --out DIR (or --make-example FILE)")
