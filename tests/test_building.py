@@ -203,3 +203,45 @@ def test_material_names_map_through_the_table():
     assert bld.map_material("lime_plaster") == "lime_plaster"
     assert bld.map_material("Brick", {"brick": "brick"}) == "brick"
     assert bld.map_material("Unobtainium") is None
+
+
+def test_wall_end_is_free_and_joints_are_fixed(models, tmp_path):
+    """A patch at the front wall's left end: nothing beyond its left side (the house's corner),
+    the wall continues right and above, the slab is below, the left wall is behind it."""
+    out = tmp_path / "end"
+    building(models["glb"], "--out", out, "--region", "0,1.0,2.9:0.2,1.6,3.1", *FAST)
+    p = _report(out)["patch"]
+    np.testing.assert_allclose(p["origin_m"][0], 0.0, atol=H)
+    assert set(p["fixed"]) == {"right", "bottom", "top", "back"}
+
+
+def test_ifc_layer_without_a_match_names_the_mapping_option(models, tmp_path):
+    model = bld.load_model(models["ifc"])
+    wall = ifc_wall_ids(models["ifc"])["Front wall"]
+    patch = bld.find_wall(model, H, region=bld.parse_region("1000,-50,500:2000,50,1500"), ifc_wall=wall)
+    patch.ifc_layers = [("Unobtainium", patch.ifc_layers[0][1]), *patch.ifc_layers[1:]]
+    with pytest.raises(bld.BuildingError, match=r"IFC layer 0 `Unobtainium` matches no deepweather material; map it with --material"):
+        bld.scene_for(patch, "plaster-on-brick")
+    scene, _ = bld.scene_for(patch, "plaster-on-brick", material_map={"unobtainium": "concrete"})
+    assert "concrete" in scene.to_toml()
+
+
+def test_ifc_without_walls_is_a_one_line_error(tmp_path):
+    """The IFC house with its walls removed: only the pipe is left."""
+    import ifcopenshell
+    from ifcopenshell.api import root
+
+    f = ifcopenshell.open(str(make_ifc_house(tmp_path / "house.ifc")))
+    for wall in f.by_type("IfcWall"):
+        root.remove_product(f, product=wall)
+    f.write(str(tmp_path / "empty.ifc"))
+    r = building(tmp_path / "empty.ifc", "--out", tmp_path / "out", "--region", "0,0,0:1,1,1", *FAST, check=False)
+    assert r.returncode == 2 and "no IfcWall" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_make_example_writes_the_models(tmp_path):
+    r = building("--make-example", tmp_path / "house.ifc")
+    assert (tmp_path / "house.ifc").exists() and "Front wall" in r.stdout
+    building("--make-example", tmp_path / "house.obj", "--units", "mm")
+    assert "o wall_front" in (tmp_path / "house.obj").read_text()

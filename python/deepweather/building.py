@@ -747,20 +747,28 @@ def write_building_glbs(model: Model, patch: WallPatch, out: Path, frames: list[
     cut = cut_building(model, patch)
     to_model = np.diag([1 / model.scale] * 3 + [1.0]) @ patch.matrix()
     (out / "building").mkdir(parents=True, exist_ok=True)
-    written = []
+    # Every GLB of one snapshot (frames/NNNNNN.glb, and e.g. frames/NNNNNN_smooth.glb) goes
+    # into that snapshot's building GLB.
+    steps: dict[str, list[str]] = {}
     for rel in frames:
-        if not rel.endswith(".glb"):
-            continue
-        frame = trimesh.load(out / rel, force="scene")
+        stem = Path(rel).stem
+        if rel.endswith(".glb") and stem[:6].isdigit():
+            steps.setdefault(stem[:6], []).append(rel)
+    written = []
+    for step, rels in steps.items():
         scene = cut.copy()
-        for node in frame.graph.nodes_geometry:
-            transform, gname = frame.graph[node]
-            g = frame.geometry[gname].copy()
-            g.apply_transform(to_model @ transform)
-            name = getattr(getattr(g.visual, "material", None), "name", None) or gname
-            scene.add_geometry(g, geom_name=f"patch/{name}", node_name=f"patch/{name}")
+        for rel in rels:
+            suffix = Path(rel).stem[6:].lstrip("_")
+            frame = trimesh.load(out / rel, force="scene")
+            for node in frame.graph.nodes_geometry:
+                transform, gname = frame.graph[node]
+                g = frame.geometry[gname].copy()
+                g.apply_transform(to_model @ transform)
+                name = getattr(getattr(g.visual, "material", None), "name", None) or gname
+                name = f"patch/{suffix}/{name}" if suffix else f"patch/{name}"
+                scene.add_geometry(g, geom_name=name, node_name=name)
         scene.metadata["extras"] = {"axes": f"the model's own axes and unit ({model.unit})", "patch_origin_m": patch.origin.tolist()}
-        p = out / "building" / Path(rel).name
+        p = out / "building" / f"{step}.glb"
         scene.export(p)
         written.append(str(p.relative_to(out)))
     return written
@@ -784,7 +792,13 @@ def weather_building(model_path, out, region=None, face_point=None, size=None, i
     say = (lambda m: console.print(m, highlight=False, soft_wrap=True)) if progress else (lambda m: None)
     t = {}
     t0 = time.perf_counter()
+    import trimesh  # noqa: F401 — imported here so that load_s is the loading alone
+
+    if Path(model_path).suffix.lower() == ".ifc":
+        import ifcopenshell.geom  # noqa: F401
+    t["import_s"] = time.perf_counter() - t0
     h = Scene.load(template, list(sets)).h  # --set patch.h=... applies to the search too
+    t0 = time.perf_counter()
     model = load_model(model_path, units=units, up_axis=up_axis)
     t["load_s"] = time.perf_counter() - t0
     say(f"loaded {model.path.name}: {len(model.elements)} elements, {model.notes[0]} ({t['load_s']:.2f} s)")
