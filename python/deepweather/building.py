@@ -249,12 +249,8 @@ def _load_ifc(path: Path, units: str | None) -> Model:
     settings = ifcopenshell.geom.settings()
     settings.set("use-world-coords", True)  # vertices come out in metres, world coordinates
     elements = []
-    for el in f.by_type("IfcProduct"):
-        if el.Representation is None or el.is_a("IfcOpeningElement") or el.is_a("IfcSpatialElement"):
-            continue
-        try:
-            shape = ifcopenshell.geom.create_shape(settings, el)
-        except Exception:  # noqa: BLE001 — elements without a body representation
+    for el, shape in _ifc_shapes(f, settings):
+        if el.is_a("IfcOpeningElement") or el.is_a("IfcSpatialElement"):
             continue
         v = np.asarray(shape.geometry.verts, float).reshape(-1, 3)
         fc = np.asarray(shape.geometry.faces, int).reshape(-1, 3)
@@ -264,6 +260,23 @@ def _load_ifc(path: Path, units: str | None) -> Model:
         mesh = trimesh.Trimesh(v, fc, process=True)
         elements.append(Element(name=el.Name or el.GlobalId, kind=kind, mesh=mesh, ifc_class=el.is_a(), global_id=el.GlobalId, entity=el))
     return Model(path=path, elements=elements, unit=unit, scale=scale, up=np.array([0.0, 0.0, 1.0]), format="ifc", notes=[f"units: {unit} (IFC project unit)"], ifc=f)
+
+
+def _ifc_shapes(f, settings):
+    """(element, shape) of every product with a body: ifcopenshell's multi-threaded geometry
+    iterator (openings already subtracted from their walls)."""
+    import multiprocessing
+
+    import ifcopenshell.geom
+
+    it = ifcopenshell.geom.iterator(settings, f, max(1, multiprocessing.cpu_count()))
+    if not it.initialize():
+        return
+    while True:
+        shape = it.get()
+        yield f.by_id(shape.id), shape
+        if not it.next():
+            break
 
 
 # ------------------------------------------------------------------------------ finding the wall
@@ -681,7 +694,25 @@ def scene_for(patch: WallPatch, template: str, sets=(), material_map: dict[str, 
             ins.append("{" + ", ".join(f"{k} = {_toml_value(v)}" for k, v in p.items() if k != "element") + "}")
         ov.append(("inserts", "[" + ", ".join(ins) + "]"))
     ov += list(sets)
-    return Scene.load(template, ov), ov
+    scene = Scene.load(template, ov)
+    _sync(patch, scene, [k for k, _ in sets])
+    return scene, ov
+
+
+def _sync(patch: WallPatch, scene, user_keys):
+    """Takes back what the user's ``--set`` changed (placement, size, layers), so that the
+    cut-out follows the patch the run simulates: width/height are the lattice's extent."""
+    resolved = json.loads(scene.to_json())
+    p = resolved["patch"]
+    nx, ny, _, _ = scene.lattice_dims
+    patch.h = float(p["h"])
+    patch.width, patch.height, patch.thickness = nx * patch.h, ny * patch.h, float(p["size"][2])
+    patch.origin = np.array(p["origin"], float)
+    patch.normal, patch.up, patch.across = _frame(np.array(p["normal"], float), np.array(p["up"], float))
+    patch.layers = [(ly["material"], float(ly["thickness"])) for ly in resolved["layers"]]
+    if any(k == "layers" or k.startswith("layers.") for k in user_keys):
+        patch.layer_source = "--set layers"
+    patch.fixed = list(resolved["boundary"]["fixed"])
 
 
 # ------------------------------------------------------------------------------ building output
