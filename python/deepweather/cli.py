@@ -219,6 +219,7 @@ def building(
     out_console.print(
         "import {import_s:.2f} s, load {load_s:.2f} s, find wall {find_wall_s:.2f} s, generate {generate_s:.2f} s, run {run_s:.2f} s, building GLB {building_glb_s:.2f} s".format(**t),
         highlight=False,
+        soft_wrap=True,
     )
     out_console.print(f"results in {Path(out).resolve()} (building/NNNNNN.glb, building.json)", highlight=False)
 
