@@ -31,8 +31,10 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import List, Optional
 
 import numpy as np
+import typer
 
 from deepweather._core import DeepweatherError
 
@@ -866,5 +868,71 @@ def weather_building(model_path, out, region=None, face_point=None, size=None, i
     return report
 
 
+# ----------------------------------------------------------------------------- the command line
+
+
+def command(
+    model: Optional[Path] = typer.Argument(None, help="A building model: .obj, .glb/.gltf or .ifc."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder."),
+    region: Optional[str] = typer.Option(None, "--region", metavar="X0,Y0,Z0:X1,Y1,Z1", help="Box around the wall area to weather (model units)."),
+    face_point: Optional[str] = typer.Option(None, "--face-point", metavar="X,Y,Z", help="A point on the wall surface (model units); with --size."),
+    size: Optional[str] = typer.Option(None, "--size", metavar="W,H", help="Patch width and height around --face-point (model units)."),
+    ifc_wall: Optional[str] = typer.Option(None, "--ifc-wall", metavar="GLOBALID", help="An IfcWall by GlobalId (its whole exterior face, or the part in --region / --face-point)."),
+    scene: str = typer.Option("plaster-on-brick", "--scene", help="Template scene file or preset: climate, materials, h, layers when the model has none."),
+    units: Optional[str] = typer.Option(None, "--units", help="Length unit of an OBJ/glTF model: m, cm, mm, ft, in (default m; IFC files carry their own)."),
+    up_axis: Optional[str] = typer.Option(None, "--up-axis", help="The model's up axis x, y or z (default y for OBJ/glTF, z for IFC)."),
+    material: Optional[List[str]] = typer.Option(None, "--material", metavar="NAME=OURS", help="Map a model material name to a deepweather material (repeatable)."),
+    steps: Optional[int] = typer.Option(None, "--steps", min=0, help="Steps to run (default: the scene's simulation.steps)."),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Seed (default: the scene's simulation.seed)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=0, help="Worker threads (0 = all cores)."),
+    set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="Override a scene field by its dotted key path, e.g. simulation.dt=0.5 (repeatable)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    make_example: Optional[Path] = typer.Option(None, "--make-example", metavar="FILE", help="Write the test house (.glb/.gltf/.obj, or .ifc) to FILE and exit."),
+):
+    """Weather a region of a building model (OBJ/glTF or IFC): DIR/building/NNNNNN.glb per snapshot."""
+    from deepweather.cli import err_console, fail, out_console
+    from deepweather.scene import parse_overrides
+
+    if make_example is not None:
+        from deepweather.testmodels import make_example as make
+
+        try:
+            path = make(make_example, unit=units or "m")
+        except (ValueError, KeyError) as e:
+            fail(f"--make-example {make_example}: {e}")
+        walls = ""
+        if path.suffix.lower() == ".ifc":
+            from deepweather.testmodels import ifc_wall_ids
+
+            walls = " (walls: " + ", ".join(f"{k} {v}" for k, v in ifc_wall_ids(path).items()) + ")"
+        out_console.print(f"wrote {path}{walls}", highlight=False, soft_wrap=True)
+        return
+    if model is None or out is None:
+        fail("give a MODEL and --out DIR (or --make-example FILE)")
+    if sum(x is not None for x in (region, face_point)) > 1:
+        fail("give one of --region and --face-point")
+    mapping = {}
+    for item in material or ():
+        k, sep, v = item.partition("=")
+        if not sep:
+            fail(f"--material {item}: expected NAME=OURS, e.g. 'Gypsum board=lime_plaster'")
+        mapping[k.strip()] = v.strip()
+    report = weather_building(
+        model, out,
+        region=parse_region(region) if region else None,
+        face_point=parse_vector(face_point, 3, "--face-point") if face_point else None,
+        size=parse_vector(size, 2, "--size") if size else None,
+        ifc_wall=ifc_wall, template=scene, units=units, up_axis=up_axis, material_map=mapping,
+        sets=parse_overrides(set_), steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console,
+    )
+    t = report["timings_s"]
+    out_console.print(
+        "import {import_s:.2f} s, load {load_s:.2f} s, find wall {find_wall_s:.2f} s, generate {generate_s:.2f} s, run {run_s:.2f} s, building GLB {building_glb_s:.2f} s".format(**t),
+        highlight=False,
+        soft_wrap=True,
+    )
+    out_console.print(f"results in {Path(out).resolve()} (building/NNNNNN.glb, building.json)", highlight=False)
+
+
 __all__ = ["BuildingError", "MATERIAL_KEYWORDS", "UNIT_SCALE", "Model", "WallPatch", "load_model", "find_wall", "map_material",
-           "scene_for", "cut_building", "write_building_glbs", "weather_building", "parse_region", "parse_vector"]
+           "scene_for", "cut_building", "write_building_glbs", "weather_building", "parse_region", "parse_vector", "command"]

@@ -160,68 +160,10 @@ def preview(
     out_console.print(f"wrote {png}", highlight=False)
 
 
-@app.command()
-@handles_errors
-def building(
-    model: Optional[Path] = typer.Argument(None, help="A building model: .obj, .glb/.gltf or .ifc."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder."),
-    region: Optional[str] = typer.Option(None, "--region", metavar="X0,Y0,Z0:X1,Y1,Z1", help="Box around the wall area to weather (model units)."),
-    face_point: Optional[str] = typer.Option(None, "--face-point", metavar="X,Y,Z", help="A point on the wall surface (model units); with --size."),
-    size: Optional[str] = typer.Option(None, "--size", metavar="W,H", help="Patch width and height around --face-point (model units)."),
-    ifc_wall: Optional[str] = typer.Option(None, "--ifc-wall", metavar="GLOBALID", help="An IfcWall by GlobalId (its whole exterior face, or the part in --region / --face-point)."),
-    scene: str = typer.Option("plaster-on-brick", "--scene", help="Template scene file or preset: climate, materials, h, layers when the model has none."),
-    units: Optional[str] = typer.Option(None, "--units", help="Length unit of an OBJ/glTF model: m, cm, mm, ft, in (default m; IFC files carry their own)."),
-    up_axis: Optional[str] = typer.Option(None, "--up-axis", help="The model's up axis x, y or z (default y for OBJ/glTF, z for IFC)."),
-    material: Optional[List[str]] = typer.Option(None, "--material", metavar="NAME=OURS", help="Map a model material name to a deepweather material (repeatable)."),
-    steps: Optional[int] = typer.Option(None, "--steps", min=0, help="Steps to run (default: the scene's simulation.steps)."),
-    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Seed (default: the scene's simulation.seed)."),
-    threads: Optional[int] = typer.Option(None, "--threads", min=0, help="Worker threads (0 = all cores)."),
-    set_: Optional[List[str]] = SetOpt,
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
-    make_example: Optional[Path] = typer.Option(None, "--make-example", metavar="FILE", help="Write the test house (.glb/.gltf/.obj, or .ifc) to FILE and exit."),
-):
-    """Weather a region of a building model (OBJ/glTF or IFC): DIR/building/NNNNNN.glb per snapshot."""
-    from deepweather import building as bld
+# `deepweather building` lives with its logic in building.py (issue #7).
+from deepweather.building import command as _building_command  # noqa: E402
 
-    if make_example is not None:
-        from deepweather.testmodels import make_example as make
-
-        try:
-            path = make(make_example, unit=units or "m")
-        except (ValueError, KeyError) as e:
-            fail(f"--make-example {make_example}: {e}")
-        walls = ""
-        if path.suffix.lower() == ".ifc":
-            from deepweather.testmodels import ifc_wall_ids
-
-            walls = " (walls: " + ", ".join(f"{k} {v}" for k, v in ifc_wall_ids(path).items()) + ")"
-        out_console.print(f"wrote {path}{walls}", highlight=False, soft_wrap=True)
-        return
-    if model is None or out is None:
-        fail("give a MODEL and --out DIR (or --make-example FILE)")
-    if sum(x is not None for x in (region, face_point)) > 1:
-        fail("give one of --region and --face-point")
-    mapping = {}
-    for item in material or ():
-        k, sep, v = item.partition("=")
-        if not sep:
-            fail(f"--material {item}: expected NAME=OURS, e.g. 'Gypsum board=lime_plaster'")
-        mapping[k.strip()] = v.strip()
-    report = bld.weather_building(
-        model, out,
-        region=bld.parse_region(region) if region else None,
-        face_point=bld.parse_vector(face_point, 3, "--face-point") if face_point else None,
-        size=bld.parse_vector(size, 2, "--size") if size else None,
-        ifc_wall=ifc_wall, template=scene, units=units, up_axis=up_axis, material_map=mapping,
-        sets=parse_overrides(set_), steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console,
-    )
-    t = report["timings_s"]
-    out_console.print(
-        "import {import_s:.2f} s, load {load_s:.2f} s, find wall {find_wall_s:.2f} s, generate {generate_s:.2f} s, run {run_s:.2f} s, building GLB {building_glb_s:.2f} s".format(**t),
-        highlight=False,
-        soft_wrap=True,
-    )
-    out_console.print(f"results in {Path(out).resolve()} (building/NNNNNN.glb, building.json)", highlight=False)
+app.command("building")(handles_errors(_building_command))
 
 
 @app.command()
