@@ -245,3 +245,22 @@ def test_make_example_writes_the_models(tmp_path):
     assert (tmp_path / "house.ifc").exists() and "Front wall" in r.stdout
     building("--make-example", tmp_path / "house.obj", "--units", "mm")
     assert "o wall_front" in (tmp_path / "house.obj").read_text()
+
+
+def test_ifc_constituent_set_gives_layers_by_fraction(tmp_path):
+    """Without a layer set, an IfcMaterialConstituentSet's fractions share the wall thickness."""
+    import ifcopenshell
+    from ifcopenshell.api import material
+
+    f = ifcopenshell.open(str(make_ifc_house(tmp_path / "house.ifc")))
+    (wall,) = [w for w in f.by_type("IfcWall") if w.Name == "Front wall"]
+    material.unassign_material(f, products=[wall])
+    cs = material.add_material_set(f, name="Mix", set_type="IfcMaterialConstituentSet")
+    for name, fraction in [("Lime plaster", 0.2), ("Concrete", 0.8)]:
+        material.add_constituent(f, constituent_set=cs, material=material.add_material(f, name=name)).Fraction = fraction
+    material.assign_material(f, products=[wall], type="IfcMaterialConstituentSet", material=cs)
+    f.write(str(tmp_path / "mix.ifc"))
+    patch = bld.find_wall(bld.load_model(tmp_path / "mix.ifc"), H, region=bld.parse_region("1000,-50,500:2000,50,1500"))
+    scene, _ = bld.scene_for(patch, "plaster-on-brick")
+    assert patch.layers == [("lime_plaster", pytest.approx(0.055)), ("concrete", pytest.approx(0.22))]
+    assert "ConstituentSet" in patch.layer_source
