@@ -264,3 +264,19 @@ def test_ifc_constituent_set_gives_layers_by_fraction(tmp_path):
     scene, _ = bld.scene_for(patch, "plaster-on-brick")
     assert patch.layers == [("lime_plaster", pytest.approx(0.055)), ("concrete", pytest.approx(0.22))]
     assert "ConstituentSet" in patch.layer_source
+
+
+def test_open_meshes_are_sliced_by_the_patch_box(models):
+    """A wall that is not a closed solid (a face missing) cannot go through the boolean: its
+    faces are sliced by the box's planes, leaving nothing inside the box."""
+    model = bld.load_model(models["glb"])
+    patch = bld.find_wall(model, H, region=bld.parse_region("0.5,0.2,2.9:2.0,0.9,3.1"))
+    (front,) = [e for e in model.elements if e.name == "wall_front"]
+    front.mesh = trimesh.Trimesh(front.mesh.vertices, front.mesh.faces[1:], process=False)
+    assert not front.mesh.is_volume
+    cut = bld.cut_building(model, patch)
+    wall = cut.geometry["building/wall_front"]
+    local = patch.to_local(wall.triangles_center)
+    inside = np.all((local > 1e-6) & (local < np.array([patch.width, patch.height, patch.thickness]) - 1e-6), axis=1)
+    assert not inside.any()
+    assert wall.area > 0.9 * (front.mesh.area - 2 * patch.width * patch.height)
