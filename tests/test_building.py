@@ -189,7 +189,7 @@ def test_face_point_and_size(models, tmp_path):
 ])
 def test_no_wall_is_a_one_line_error_and_no_output(models, tmp_path, model, args, message):
     out = tmp_path / "out"
-    r = building(models[model], "--out", out, *args, *FAST, check=False)
+    r = building(models[model], "--out", out, *args, *FAST[:-1], check=False)  # progress on: still one line
     assert r.returncode == 2, r.stderr
     assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()

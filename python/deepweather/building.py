@@ -821,6 +821,8 @@ def weather_building(model_path, out, region=None, face_point=None, size=None, i
     from deepweather.run import run
     from deepweather.scene import Scene
 
+    if region is None and face_point is None and ifc_wall is None:
+        raise BuildingError("choose the wall: --region X0,Y0,Z0:X1,Y1,Z1, --face-point X,Y,Z --size W,H, or --ifc-wall GLOBALID")
     console = console or Console(stderr=True)
     say = (lambda m: console.print(m, highlight=False, soft_wrap=True)) if progress else (lambda m: None)
     t = {}
@@ -834,11 +836,12 @@ def weather_building(model_path, out, region=None, face_point=None, size=None, i
     t0 = time.perf_counter()
     model = load_model(model_path, units=units, up_axis=up_axis)
     t["load_s"] = time.perf_counter() - t0
-    say(f"loaded {model.path.name}: {len(model.elements)} elements, {model.notes[0]} ({t['load_s']:.2f} s)")
     t0 = time.perf_counter()
     patch = find_wall(model, h, region=region, face_point=face_point, size=size, ifc_wall=ifc_wall)
     t["find_wall_s"] = time.perf_counter() - t0
     scene, overrides = scene_for(patch, template, sets, material_map)
+    # Reported only now, so that a selection without a wall is a single line on stderr.
+    say(f"loaded {model.path.name}: {len(model.elements)} elements, {model.notes[0]} ({t['load_s']:.2f} s)")
     say(f"wall {', '.join(patch.elements) or '?'}: patch {patch.width:g} × {patch.height:g} m, {patch.thickness:g} m thick, "
         f"origin {_fmt(np.round(patch.origin / model.scale, 6))} {model.unit}, normal {_fmt(np.round(patch.normal, 4))} ({t['find_wall_s']:.2f} s)")
     say(f"layers from {patch.layer_source}: " + ", ".join(f"{m} {th * 1000:g} mm" for m, th in patch.layers))
