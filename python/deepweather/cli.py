@@ -1,4 +1,4 @@
-"""The ``deepweather`` command line: ``run``, ``info``, ``presets``.
+"""The ``deepweather`` command line: ``run``, ``info``, ``presets``, ``building``.
 
 Every command accepts a scene file or a preset name and repeatable ``--set KEY=VALUE``
 overrides. Bad input prints one line naming the problem and exits with status 2.
@@ -216,6 +216,12 @@ def bench(
     t.add_row("peak memory", f"{r['peak_rss_mb']:.0f} MB")
     t.add_row("bytes/voxel", f"{r['bytes_per_voxel']:.1f}")
     out_console.print(t)
+
+
+# `deepweather building` lives with its logic in building.py (issue #7).
+from deepweather.building import command as _building_command  # noqa: E402
+
+app.command("building")(handles_errors(_building_command))
 
 
 @app.command()
