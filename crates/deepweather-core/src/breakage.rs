@@ -1,9 +1,87 @@
-//! Stage 5 — breakage: springs stretched beyond their break strain break; a crack point at each end (paper §4.3.4).
+//! Stage 5 — breakage: every spring stretched beyond its break strain breaks, and a crack
+//! point is placed at each of its ends (paper §4.2 and §4.3.4 (i)–(ii), DESIGN §7–§8).
 //!
-//! NOT YET IMPLEMENTED (issue #4): this stage does nothing yet.
+//! Only springs with an end that the solver moved this step can have changed their strain,
+//! so only those are checked. A spring breaks in tension when (|d| − L)/L > ε_b of its pair
+//! (f_t/E within a material, the weaker side's times `interface_strength_ratio` across an
+//! interface, × `frost_damage_factor` at frost-damaged voxels). Springs do not break in
+//! compression: the compressive strength of these materials is about ten times the tensile
+//! one, and the compression a swelling product causes is what pushes material away.
+//!
+//! Crack points sit at the positions the two ends have when the spring breaks, and stay
+//! there (paper: "crack points have fixed positions in space"). A voxel carries at most one
+//! crack point: later breaks at the same voxel reuse it (points of one voxel would coincide).
 
+use rayon::prelude::*;
+
+use crate::lattice::NEIGHBOURS;
 use crate::sim::StepContext;
+use crate::springs::{partner, strain, strides, PairTable};
 use crate::state::State;
 
 /// Runs the breakage stage for one step.
-pub fn run(_state: &mut State, _ctx: &StepContext) {}
+pub fn run(state: &mut State, ctx: &StepContext) {
+    state.events.broken_this_step = 0;
+    state.solver.broken_ends.clear();
+    let State {
+        lattice,
+        voxels,
+        solver,
+        cracks,
+        events,
+        ..
+    } = state;
+    solver.sync(voxels);
+    if solver.pairs.is_none() {
+        solver.pairs = Some(PairTable::new(
+            ctx.materials,
+            &ctx.scene.mechanics,
+            lattice.h,
+        ));
+    }
+    let pairs = solver.pairs.as_ref().expect("built above");
+    let stride = strides(lattice);
+    let h = lattice.h as f32;
+    let step_stamp = (ctx.step as u32).wrapping_add(1);
+    let touch = &solver.touch;
+    let rs = &solver.rest_scale;
+    let vx = &*voxels;
+    // Each spring once: from its touched end with the lower id (or its only touched end).
+    let found: Vec<Vec<(u32, u8)>> = solver
+        .touched
+        .par_iter()
+        .with_min_len(1024)
+        .map(|&v| {
+            let v = v as usize;
+            let mut out = Vec::new();
+            for k in 0..NEIGHBOURS {
+                let Some(w) = partner(lattice, vx, &stride, v, k) else {
+                    continue;
+                };
+                if touch[w] == step_stamp && w < v {
+                    continue;
+                }
+                let (_, eps_b) = pairs.pair(vx, v, w);
+                let e = strain(vx, rs, h, v, w, k);
+                if e > eps_b {
+                    out.push((v as u32, k as u8));
+                }
+            }
+            out
+        })
+        .collect();
+    for (v, k) in found.into_iter().flatten() {
+        let (vi, k) = (v as usize, k as usize);
+        let Some(w) = partner(lattice, voxels, &stride, vi, k) else {
+            continue;
+        };
+        voxels.break_spring(lattice, v, k);
+        events.springs_broken += 1;
+        events.broken_this_step += 1;
+        for u in [vi, w] {
+            cracks.add_point(u as u32, voxels.pos[u]);
+            solver.broken_ends.push(u as u32);
+            solver.seeds.push(u as u32);
+        }
+    }
+}

@@ -1,9 +1,115 @@
-//! Stage 7 — connectivity: voxels no longer linked through intact springs to a fixed voxel are loose (paper step 7).
+//! Stage 7 — connectivity: voxels no longer linked through intact springs to any fixed voxel
+//! become loose (paper §3 step 7 and §4.1, DESIGN §8).
 //!
-//! NOT YET IMPLEMENTED (issue #4): this stage does nothing yet.
+//! The stage runs only when springs broke in this step, and only as far as it must: from each
+//! end of a broken spring it runs a best-first search over intact springs, ordered by the
+//! lattice distance to the nearest fixed face of the scene, that stops as soon as it reaches a
+//! fixed voxel or a voxel already found anchored in this step. Anchored searches mark all they
+//! visited as anchored (connectivity is transitive), so later searches stop early. A search
+//! that runs out of voxels has found a whole component with no fixed voxel: its voxels are
+//! flagged `LOOSE` and recorded as a loose piece for [`crate::falling`]. Loose voxels stay
+//! where they are (the solver does not move them) until they fall; new voxels do not link to
+//! them.
 
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use crate::lattice::{Lattice, NEIGHBOURS};
+use crate::scene::Face;
 use crate::sim::StepContext;
+use crate::springs::{partner, strides};
 use crate::state::State;
+use crate::voxel::{FALLEN, FIXED, LOOSE};
+
+/// Lattice distance (cells) from `cell` to the nearest of `faces`.
+fn face_distance(lattice: &Lattice, faces: &[Face], cell: usize) -> u32 {
+    let (ix, iy, kz) = lattice.coords(cell);
+    let iz = kz.saturating_sub(lattice.margin);
+    faces
+        .iter()
+        .map(|f| match f {
+            Face::Front => iz,
+            Face::Back => lattice.nz.saturating_sub(1 + iz),
+            Face::Left => ix,
+            Face::Right => lattice.nx.saturating_sub(1 + ix),
+            Face::Bottom => iy,
+            Face::Top => lattice.ny.saturating_sub(1 + iy),
+        } as u32)
+        .min()
+        .unwrap_or(0)
+}
 
 /// Runs the connectivity stage for one step.
-pub fn run(_state: &mut State, _ctx: &StepContext) {}
+pub fn run(state: &mut State, ctx: &StepContext) {
+    if state.events.broken_this_step == 0 {
+        return;
+    }
+    let State {
+        lattice,
+        voxels,
+        solver,
+        pieces,
+        ..
+    } = state;
+    solver.sync(voxels);
+    let stride = strides(lattice);
+    let faces = &ctx.scene.boundary.fixed;
+    let anchored_stamp = (ctx.step as u32).wrapping_add(1);
+    let mut ends = std::mem::take(&mut solver.broken_ends);
+    ends.sort_unstable();
+    ends.dedup();
+    let mut heap: BinaryHeap<(Reverse<u32>, Reverse<u32>)> = BinaryHeap::new();
+    let mut visited: Vec<u32> = Vec::new();
+    for &start in &ends {
+        let s = start as usize;
+        if voxels.flags[s] & (LOOSE | FALLEN) != 0 || solver.anchor[s] == anchored_stamp {
+            continue;
+        }
+        let epoch = solver.next_epoch();
+        heap.clear();
+        visited.clear();
+        solver.stamp[s] = epoch;
+        heap.push((
+            Reverse(face_distance(lattice, faces, voxels.cell[s] as usize)),
+            Reverse(start),
+        ));
+        let mut anchored = false;
+        while let Some((_, Reverse(v))) = heap.pop() {
+            let vi = v as usize;
+            visited.push(v);
+            if voxels.flags[vi] & FIXED != 0 || solver.anchor[vi] == anchored_stamp {
+                anchored = true;
+                break;
+            }
+            for k in 0..NEIGHBOURS {
+                if let Some(w) = partner(lattice, voxels, &stride, vi, k) {
+                    if solver.stamp[w] != epoch && voxels.flags[w] & (LOOSE | FALLEN) == 0 {
+                        solver.stamp[w] = epoch;
+                        heap.push((
+                            Reverse(face_distance(lattice, faces, voxels.cell[w] as usize)),
+                            Reverse(w as u32),
+                        ));
+                    }
+                }
+            }
+        }
+        if anchored {
+            for &v in &visited {
+                solver.anchor[v as usize] = anchored_stamp;
+            }
+            // What is still queued is linked to the visited voxels, so anchored too.
+            for (_, Reverse(v)) in heap.drain() {
+                solver.anchor[v as usize] = anchored_stamp;
+            }
+        } else {
+            let mut piece = visited.clone();
+            piece.sort_unstable();
+            for &v in &piece {
+                voxels.flags[v as usize] |= LOOSE;
+            }
+            pieces.loose.push(piece);
+        }
+    }
+    ends.clear();
+    solver.broken_ends = ends;
+}

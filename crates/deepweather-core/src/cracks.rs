@@ -1,9 +1,341 @@
-//! Stage 6 — cracks: cluster and merge crack points into cracks (paper §4.3.4, steps 1–4).
+//! Stage 6 — cracks: crack points clustered and merged into cracks (paper §4.3.4, DESIGN §8).
 //!
-//! NOT YET IMPLEMENTED (issue #4): this stage does nothing yet.
+//! The paper's four steps, each iteration:
+//!
+//! 1. crack points already assigned to a crack are not processed again;
+//! 2. an unassigned crack point whose voxel is no longer in the wall (it fell) is removed;
+//! 3. each remaining new point p joins the crack of the nearest assigned point within the
+//!    radius r (`mechanics.crack_radius_h`·h), or starts a new crack; every point q within r
+//!    is pulled into that crack, and every intact spring crossing the segment p–q is broken
+//!    (a spring crosses when the two segments come closer than h/2 with the closest points
+//!    inside both; "inside" keeps 10 % of each segment's length from its ends, so springs that
+//!    start at the crack points' own voxels do not count);
+//! 4. cracks sharing points are merged (union–find over crack ids).
+//!
+//! A spatial hash with cells of edge r makes the neighbour query constant time, so the stage
+//! is linear in the number of new crack points. Each point remembers the point it joined,
+//! which gives every crack a tree of edges: the polylines written by [`write_cracks_ply`].
 
+use std::collections::HashMap;
+use std::io::Write;
+
+use crate::error::OutputError;
+use crate::lattice::{Lattice, EMPTY, NEIGHBOURS};
 use crate::sim::StepContext;
+use crate::springs::{partner, strides};
 use crate::state::State;
+use crate::voxel::VoxelSet;
+
+/// No point / no crack.
+pub const NONE: u32 = u32::MAX;
+
+/// The assigned crack points, their crack ids (0.. in order of appearance) and the crack edges
+/// (pairs of indices into `points`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CrackView {
+    pub points: Vec<[f32; 3]>,
+    pub crack: Vec<u32>,
+    pub edges: Vec<(u32, u32)>,
+}
+
+/// Crack points and cracks.
+#[derive(Clone, Debug, Default)]
+pub struct CrackSet {
+    /// Position of each crack point, patch coordinates, m (fixed once placed).
+    pub points: Vec<[f32; 3]>,
+    /// Voxel that placed each point.
+    pub voxel: Vec<u32>,
+    /// Raw crack id of each point (`NONE` while unassigned or removed); see [`CrackSet::crack_of`].
+    pub crack: Vec<u32>,
+    /// The point each point joined (`NONE` for the first point of a crack): the crack's edges.
+    pub link: Vec<u32>,
+    /// Whether the point was removed (step 2).
+    pub removed: Vec<bool>,
+    /// Union–find parent over raw crack ids.
+    pub parent: Vec<u32>,
+    /// Points placed since the last cracks stage.
+    pub pending: Vec<u32>,
+    /// The crack point of each voxel that has one.
+    pub by_voxel: HashMap<u32, u32>,
+    /// Spatial hash: cell (of edge r) → assigned points.
+    grid: HashMap<(i32, i32, i32), Vec<u32>>,
+    /// Edge of the hash cells, m (0 until the first run).
+    cell: f32,
+    /// Number of cracks (distinct roots).
+    pub count: u64,
+    /// Springs broken because they crossed a crack segment (step 3).
+    pub crossing_broken: u64,
+}
+
+impl CrackSet {
+    /// Places a crack point for voxel `v` at `pos`, unless `v` already has one.
+    pub fn add_point(&mut self, v: u32, pos: [f32; 3]) {
+        if self.by_voxel.contains_key(&v) {
+            return;
+        }
+        let id = self.points.len() as u32;
+        self.by_voxel.insert(v, id);
+        self.points.push(pos);
+        self.voxel.push(v);
+        self.crack.push(NONE);
+        self.link.push(NONE);
+        self.removed.push(false);
+        self.pending.push(id);
+    }
+
+    fn find(&mut self, mut c: u32) -> u32 {
+        while self.parent[c as usize] != c {
+            let p = self.parent[c as usize];
+            self.parent[c as usize] = self.parent[p as usize];
+            c = p;
+        }
+        c
+    }
+
+    /// The crack (root id) of point `p`, or `NONE`.
+    pub fn crack_of(&self, p: usize) -> u32 {
+        let mut c = self.crack[p];
+        if c == NONE {
+            return NONE;
+        }
+        while self.parent[c as usize] != c {
+            c = self.parent[c as usize];
+        }
+        c
+    }
+
+    fn key(&self, p: [f32; 3]) -> (i32, i32, i32) {
+        let c = self.cell;
+        (
+            (p[0] / c).floor() as i32,
+            (p[1] / c).floor() as i32,
+            (p[2] / c).floor() as i32,
+        )
+    }
+
+    /// Assigned points within `r` of `p`, ascending.
+    fn near(&self, p: [f32; 3], r: f32) -> Vec<u32> {
+        let (i, j, k) = self.key(p);
+        let mut out = Vec::new();
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                for dk in -1..=1 {
+                    if let Some(list) = self.grid.get(&(i + di, j + dj, k + dk)) {
+                        for &q in list {
+                            if dist2(self.points[q as usize], p) <= r * r {
+                                out.push(q);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    /// Live crack points (not removed, assigned) with their crack id renumbered 0.. in order
+    /// of first appearance, and the crack edges.
+    #[allow(clippy::needless_range_loop)]
+    pub fn assigned(&self) -> CrackView {
+        let mut index = vec![NONE; self.points.len()];
+        let mut ids: HashMap<u32, u32> = HashMap::new();
+        let mut pts = Vec::new();
+        let mut crack = Vec::new();
+        for p in 0..self.points.len() {
+            if self.removed[p] || self.crack[p] == NONE {
+                continue;
+            }
+            let root = self.crack_of(p);
+            let n = ids.len() as u32;
+            let id = *ids.entry(root).or_insert(n);
+            index[p] = pts.len() as u32;
+            pts.push(self.points[p]);
+            crack.push(id);
+        }
+        let mut edges = Vec::new();
+        for (p, &q) in self.link.iter().enumerate() {
+            if index[p] != NONE && q != NONE && index[q as usize] != NONE {
+                edges.push((index[q as usize], index[p]));
+            }
+        }
+        CrackView {
+            points: pts,
+            crack,
+            edges,
+        }
+    }
+}
+
+#[inline]
+fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+}
+
+/// Whether segment p0–p1 and segment q0–q1 come closer than `dmax` with both closest points
+/// inside their segments (10 % margins at the ends). Parallel segments never cross.
+pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dmax: f32) -> bool {
+    let u = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
+    let v = [q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2]];
+    let w = [p0[0] - q0[0], p0[1] - q0[1], p0[2] - q0[2]];
+    let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (a, b, c, d, e) = (dot(u, u), dot(u, v), dot(v, v), dot(u, w), dot(v, w));
+    let den = a * c - b * b;
+    if a <= 0.0 || c <= 0.0 || den <= 1e-4 * a * c {
+        return false;
+    }
+    let s = (b * e - c * d) / den;
+    let t = (a * e - b * d) / den;
+    const M: f32 = 0.1;
+    if !(M..=1.0 - M).contains(&s) || !(M..=1.0 - M).contains(&t) {
+        return false;
+    }
+    let cp = [p0[0] + s * u[0], p0[1] + s * u[1], p0[2] + s * u[2]];
+    let cq = [q0[0] + t * v[0], q0[1] + t * v[1], q0[2] + t * v[2]];
+    dist2(cp, cq) < dmax * dmax
+}
+
+/// Breaks every intact spring crossing segment a–b; returns the ends of those broken.
+fn break_crossing(lattice: &Lattice, voxels: &mut VoxelSet, a: [f32; 3], b: [f32; 3]) -> Vec<u32> {
+    let h = lattice.h as f32;
+    let stride = strides(lattice);
+    let lo = [a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2])];
+    let hi = [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])];
+    let m = lattice.margin as f32;
+    let range = |i: usize, off: f32, n: usize| -> (usize, usize) {
+        let l = ((lo[i] - 1.5 * h) / h + off).floor().max(0.0) as usize;
+        let u = (((hi[i] + 1.5 * h) / h + off).floor().max(0.0) as usize).min(n - 1);
+        (l, u)
+    };
+    let (x0, x1) = range(0, 0.0, lattice.nx);
+    let (y0, y1) = range(1, 0.0, lattice.ny);
+    let (z0, z1) = range(2, m, lattice.nk());
+    let mut ends = Vec::new();
+    for kz in z0..=z1 {
+        for iy in y0..=y1 {
+            for ix in x0..=x1 {
+                let v = lattice.occupancy[lattice.index(ix, iy, kz)];
+                if v == EMPTY {
+                    continue;
+                }
+                let v = v as usize;
+                for k in (0..NEIGHBOURS).step_by(2) {
+                    let Some(w) = partner(lattice, voxels, &stride, v, k) else {
+                        continue;
+                    };
+                    if segments_cross(a, b, voxels.pos[v], voxels.pos[w], 0.5 * h) {
+                        voxels.break_spring(lattice, v as u32, k);
+                        ends.push(v as u32);
+                        ends.push(w as u32);
+                    }
+                }
+            }
+        }
+    }
+    ends
+}
 
 /// Runs the cracks stage for one step.
-pub fn run(_state: &mut State, _ctx: &StepContext) {}
+pub fn run(state: &mut State, ctx: &StepContext) {
+    let State {
+        lattice,
+        voxels,
+        solver,
+        cracks: cs,
+        events,
+        ..
+    } = state;
+    if cs.pending.is_empty() {
+        return;
+    }
+    let r = (ctx.scene.mechanics.crack_radius_h * lattice.h) as f32;
+    if cs.cell == 0.0 {
+        cs.cell = r;
+    }
+    let pending = std::mem::take(&mut cs.pending);
+    for &p in &pending {
+        let pi = p as usize;
+        // Step 2: a point whose voxel fell is removed.
+        if !voxels.in_wall(cs.voxel[pi] as usize) {
+            cs.removed[pi] = true;
+            cs.by_voxel.remove(&cs.voxel[pi]);
+            continue;
+        }
+        let pos = cs.points[pi];
+        let near = cs.near(pos, r);
+        // Step 3.1: join the nearest crack within r, or start one.
+        let nearest = near.iter().copied().min_by(|&a, &b| {
+            dist2(cs.points[a as usize], pos)
+                .total_cmp(&dist2(cs.points[b as usize], pos))
+                .then(a.cmp(&b))
+        });
+        let cur = match nearest {
+            Some(q) => {
+                cs.link[pi] = q;
+                let c = cs.crack[q as usize];
+                cs.find(c)
+            }
+            None => {
+                let id = cs.parent.len() as u32;
+                cs.parent.push(id);
+                cs.count += 1;
+                id
+            }
+        };
+        cs.crack[pi] = cur;
+        // Steps 3.2 and 4: every point within r joins; cracks sharing points merge.
+        for &q in &near {
+            let c = cs.crack[q as usize];
+            let rc = cs.find(c);
+            let rcur = cs.find(cur);
+            if rc != rcur {
+                let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
+                cs.parent[hi as usize] = lo;
+                cs.count -= 1;
+            }
+            // Step 3.3: springs crossing p–q break.
+            let ends = break_crossing(lattice, voxels, pos, cs.points[q as usize]);
+            let n = ends.len() as u64 / 2;
+            events.springs_broken += n;
+            events.broken_this_step += n;
+            cs.crossing_broken += n;
+            solver.broken_ends.extend_from_slice(&ends);
+            solver.seeds.extend_from_slice(&ends);
+        }
+        let key = cs.key(pos);
+        cs.grid.entry(key).or_default().push(p);
+    }
+}
+
+/// Writes the cracks as polylines in ASCII PLY: one vertex per assigned crack point (patch
+/// axes, m, with its crack id as property `crack`) and the edges joining each point to the
+/// point it joined (one tree of edges per crack).
+pub fn write_cracks_ply(path: &std::path::Path, cracks: &CrackSet) -> Result<(), OutputError> {
+    let CrackView {
+        points: pts,
+        crack: ids,
+        edges,
+    } = cracks.assigned();
+    let err = |e| OutputError::Io {
+        path: path.display().to_string(),
+        source: e,
+    };
+    let file = std::fs::File::create(path).map_err(err)?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut body = String::new();
+    body.push_str("ply\nformat ascii 1.0\n");
+    body.push_str("comment deepweather cracks: patch axes (x across, y up, z into the wall), m\n");
+    body.push_str(&format!("element vertex {}\n", pts.len()));
+    body.push_str("property float x\nproperty float y\nproperty float z\nproperty int crack\n");
+    body.push_str(&format!("element edge {}\n", edges.len()));
+    body.push_str("property int vertex1\nproperty int vertex2\nend_header\n");
+    w.write_all(body.as_bytes()).map_err(err)?;
+    for (p, c) in pts.iter().zip(&ids) {
+        writeln!(w, "{} {} {} {}", p[0], p[1], p[2], c).map_err(err)?;
+    }
+    for (a, b) in &edges {
+        writeln!(w, "{a} {b}").map_err(err)?;
+    }
+    w.flush().map_err(err)
+}

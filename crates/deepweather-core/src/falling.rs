@@ -1,9 +1,97 @@
-//! Stage 9 — falling: loose pieces with clear access to the exterior fall (paper step 9).
+//! Stage 9 — falling: loose pieces with clear access to the exterior fall (paper §3 step 9,
+//! DESIGN §8).
 //!
-//! NOT YET IMPLEMENTED (issue #4): this stage does nothing yet.
+//! A loose piece (a component found by [`crate::connectivity`]) falls when, for each of its
+//! voxels, every lattice cell between it and the front of the lattice along −z (the outward
+//! normal) is `EMPTY`, holds a fallen voxel, or holds a voxel of the piece itself. A piece
+//! that is still blocked stays loose and is checked again every step (what blocks it may fall
+//! later). A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
+//! removed from the arrays), leave the occupancy lattice, drop their springs (all of which
+//! joined voxels of the piece), and the piece is recorded with the step and time it fell.
+//! After falls the `EXPOSED` flags are refreshed, so what was beneath meets rain and air.
 
+use crate::generator::mark_exposed;
+use crate::lattice::EMPTY;
 use crate::sim::StepContext;
 use crate::state::State;
+use crate::voxel::{FALLEN, LOOSE};
+
+/// A piece that fell.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FallenPiece {
+    /// Index of the piece (0, 1, … in order of falling).
+    pub id: u32,
+    /// Step in which it fell.
+    pub step: u64,
+    /// Simulated time at which it fell (end of that step), s.
+    pub time_s: f64,
+    /// Its voxels, ascending.
+    pub voxels: Vec<u32>,
+}
+
+/// Loose pieces waiting to fall, and fallen pieces.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PieceSet {
+    /// Loose pieces not (yet) fallen, each ascending.
+    pub loose: Vec<Vec<u32>>,
+    /// Pieces that fell, in order.
+    pub fallen: Vec<FallenPiece>,
+}
 
 /// Runs the falling stage for one step.
-pub fn run(_state: &mut State, _ctx: &StepContext) {}
+pub fn run(state: &mut State, ctx: &StepContext) {
+    if state.pieces.loose.is_empty() {
+        return;
+    }
+    let State {
+        lattice,
+        voxels,
+        solver,
+        pieces,
+        events,
+        ..
+    } = state;
+    solver.sync(voxels);
+    let mut any = false;
+    let loose = std::mem::take(&mut pieces.loose);
+    let mut still = Vec::new();
+    for piece in loose {
+        let epoch = solver.next_epoch();
+        for &v in &piece {
+            solver.stamp[v as usize] = epoch;
+        }
+        let clear = piece.iter().all(|&v| {
+            let (ix, iy, kz) = lattice.coords(voxels.cell[v as usize] as usize);
+            (0..kz).all(|z| {
+                let w = lattice.occupancy[lattice.index(ix, iy, z)];
+                w == EMPTY
+                    || voxels.flags[w as usize] & FALLEN != 0
+                    || solver.stamp[w as usize] == epoch
+            })
+        });
+        if !clear {
+            still.push(piece);
+            continue;
+        }
+        for &v in &piece {
+            let vi = v as usize;
+            voxels.flags[vi] = (voxels.flags[vi] | FALLEN) & !LOOSE;
+            voxels.springs[vi] = 0;
+            voxels.vel[vi] = [0.0; 3];
+            lattice.occupancy[voxels.cell[vi] as usize] = EMPTY;
+        }
+        events.fallen_voxels += piece.len() as u64;
+        let id = pieces.fallen.len() as u32;
+        pieces.fallen.push(FallenPiece {
+            id,
+            step: ctx.step,
+            time_s: ctx.time_s + ctx.dt,
+            voxels: piece,
+        });
+        any = true;
+    }
+    pieces.loose = still;
+    if any {
+        mark_exposed(lattice, voxels);
+    }
+}

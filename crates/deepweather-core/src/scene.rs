@@ -333,6 +333,151 @@ impl Default for SimulationParams {
     }
 }
 
+/// The mechanics of paper §4.2–4.3 (DESIGN §6–§8): reactions, springs, breakage and cracks.
+/// Every field's unit is in its name or doc; sources are in `docs/MODEL.md`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MechanicsParams {
+    /// Saturation s at and above which a voxel counts as saturated: iron corrodes and a
+    /// cavity freezes (paper §4.3.2: "only saturated voxels" react), 0–1. Default 0.9.
+    pub reaction_saturation: f64,
+    /// Corrosion penetration rate of wet iron, µm/year of real time (before
+    /// `simulation.time_acceleration`). Default 50 (carbon steel in wet, chloride-bearing
+    /// concrete: 1 µA/cm² ≈ 11.6 µm/year, active corrosion 10–100 µm/year, Andrade & Alonso 2001).
+    pub corrosion_rate_um_per_year: f64,
+    /// Water bound by corrosion, litres per litre of iron corroded. Default 1.27
+    /// (2 Fe + 1.5 O₂ + H₂O → 2 FeOOH: 0.5 mol water per mol Fe, molar volumes 18 and 7.09 cm³).
+    pub corrosion_water_l_per_l: f64,
+    /// Fagerlund's critical saturation S_crit: porous voxels frozen at or above it are frost
+    /// damaged, below it freezing does no harm, 0–1. Default 0.9 (Fagerlund 1977).
+    pub critical_saturation: f64,
+    /// Ice-lens suction: fraction of a wet porous neighbour's water an ice voxel draws per
+    /// hour while frozen, 1/h. Default 0.5 (modelling choice; segregation ice grows mm/day).
+    pub ice_lens_rate_per_h: f64,
+    /// Factor on the stiffness and break strain of springs at frost-damaged voxels, 0–1.
+    /// Default 0.5.
+    pub frost_damage_factor: f64,
+    /// Transmission t of paper Eq. 3 between voxels of one material (and of one brick).
+    /// Default 0.99 (paper §4.3.3, brick–brick).
+    pub transmission_same: f64,
+    /// Transmission t of paper Eq. 3 across an interface between materials (or bricks).
+    /// Default 0.1 (paper §4.3.3, brick/plaster).
+    pub transmission_interface: f64,
+    /// Bond strength of an interface over the weaker side's tensile strength. Default 0.5
+    /// (render adhesion and mortar–brick bond 0.1–0.4 MPa, EN 998-1/-2, EN 1052-3).
+    pub interface_strength_ratio: f64,
+    /// Gravitational acceleration, m/s², acting along −y. Default 9.81.
+    pub gravity_m_s2: f64,
+    /// Relaxation sweeps (each over the 8 parity colours) per step. Default 16.
+    pub iterations: u32,
+    /// Force threshold of paper §4.2 as a displacement: a voxel whose relaxation update is
+    /// below it is at rest and not updated, m. Default 1e-8.
+    pub tolerance_m: f64,
+    /// Crack radius r of paper §4.3.4, in voxel edges h. Default 1.5.
+    pub crack_radius_h: f64,
+}
+
+impl Default for MechanicsParams {
+    fn default() -> Self {
+        MechanicsParams {
+            reaction_saturation: 0.9,
+            corrosion_rate_um_per_year: 50.0,
+            corrosion_water_l_per_l: 1.27,
+            critical_saturation: 0.9,
+            ice_lens_rate_per_h: 0.5,
+            frost_damage_factor: 0.5,
+            transmission_same: 0.99,
+            transmission_interface: 0.1,
+            interface_strength_ratio: 0.5,
+            gravity_m_s2: 9.81,
+            iterations: 16,
+            tolerance_m: 1.0e-8,
+            crack_radius_h: 1.5,
+        }
+    }
+}
+
+impl MechanicsParams {
+    /// Checks every range; errors name the key path under `mechanics.`.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let m = self;
+        range(
+            "mechanics.reaction_saturation",
+            m.reaction_saturation,
+            0.01,
+            1.0,
+            "saturation, 0–1",
+        )?;
+        range(
+            "mechanics.corrosion_rate_um_per_year",
+            m.corrosion_rate_um_per_year,
+            0.0,
+            1.0e5,
+            "µm/year",
+        )?;
+        range(
+            "mechanics.corrosion_water_l_per_l",
+            m.corrosion_water_l_per_l,
+            0.0,
+            10.0,
+            "L water per L iron",
+        )?;
+        range(
+            "mechanics.critical_saturation",
+            m.critical_saturation,
+            0.0,
+            1.0,
+            "saturation, 0–1",
+        )?;
+        range(
+            "mechanics.ice_lens_rate_per_h",
+            m.ice_lens_rate_per_h,
+            0.0,
+            1.0e6,
+            "1/h",
+        )?;
+        range(
+            "mechanics.frost_damage_factor",
+            m.frost_damage_factor,
+            0.01,
+            1.0,
+            "factor, 0.01–1",
+        )?;
+        range(
+            "mechanics.transmission_same",
+            m.transmission_same,
+            1e-3,
+            1.0,
+            "factor of paper Eq. 3",
+        )?;
+        range(
+            "mechanics.transmission_interface",
+            m.transmission_interface,
+            1e-3,
+            1.0,
+            "factor of paper Eq. 3",
+        )?;
+        range(
+            "mechanics.interface_strength_ratio",
+            m.interface_strength_ratio,
+            1e-3,
+            10.0,
+            "factor",
+        )?;
+        range("mechanics.gravity_m_s2", m.gravity_m_s2, 0.0, 100.0, "m/s²")?;
+        int_range("mechanics.iterations", m.iterations as u64, 1, 10_000)?;
+        range("mechanics.tolerance_m", m.tolerance_m, 1e-15, 1.0, "m")?;
+        range(
+            "mechanics.crack_radius_h",
+            m.crack_radius_h,
+            0.5,
+            10.0,
+            "voxel edges",
+        )?;
+        Ok(())
+    }
+}
+
 /// A whole scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -347,6 +492,8 @@ pub struct Scene {
     pub climate: ClimateParams,
     pub rain: RainParams,
     pub simulation: SimulationParams,
+    /// Reactions, springs, breakage and cracks.
+    pub mechanics: MechanicsParams,
     /// Overrides of material parameters, by material name.
     pub materials: BTreeMap<String, MaterialParamsOverride>,
 }
@@ -382,6 +529,7 @@ impl Default for Scene {
             climate: ClimateParams::default(),
             rain: RainParams::default(),
             simulation: SimulationParams::default(),
+            mechanics: MechanicsParams::default(),
             materials: BTreeMap::new(),
         }
     }
@@ -733,6 +881,7 @@ impl Scene {
             1e12,
             "(dimensionless, ≥ 1)",
         )?;
+        self.mechanics.validate()?;
 
         for (name, o) in &self.materials {
             let path = format!("materials.{name}");

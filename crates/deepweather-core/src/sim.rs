@@ -32,6 +32,33 @@ pub struct StepContext<'a> {
     pub seed: u64,
 }
 
+/// Mechanics totals over the wall (see [`Simulation::mechanics_summary`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MechanicsSummary {
+    /// Volume occupied by rust voxels in the wall, Σ g·h³, litres.
+    pub rust_volume_l: f64,
+    /// Volume occupied by ice voxels in the wall, Σ g·h³, litres.
+    pub ice_volume_l: f64,
+    /// Loose voxels not yet fallen.
+    pub loose_voxels: u64,
+    /// Rust voxels with a face open to the air.
+    pub rust_exposed_voxels: u64,
+    /// Largest distance of a voxel in the wall from its home cell centre, m.
+    pub max_displacement_m: f64,
+}
+
+impl MechanicsSummary {
+    fn add(&self, o: &MechanicsSummary) -> MechanicsSummary {
+        MechanicsSummary {
+            rust_volume_l: self.rust_volume_l + o.rust_volume_l,
+            ice_volume_l: self.ice_volume_l + o.ice_volume_l,
+            loose_voxels: self.loose_voxels + o.loose_voxels,
+            rust_exposed_voxels: self.rust_exposed_voxels + o.rust_exposed_voxels,
+            max_displacement_m: self.max_displacement_m.max(o.max_displacement_m),
+        }
+    }
+}
+
 /// A run: scene, state and timers.
 pub struct Simulation {
     pub scene: Scene,
@@ -212,9 +239,32 @@ impl Simulation {
             self.state.voxels.intact_springs() as f64,
         ));
         row.push(("springs_broken".into(), e.springs_broken as f64));
-        row.push(("cracks".into(), 0.0));
+        row.push(("cracks".into(), self.state.cracks.count as f64));
         row.push(("fallen_voxels".into(), e.fallen_voxels as f64));
         row.push(("created_voxels".into(), e.created_voxels as f64));
+        let m = self.mechanics_summary();
+        row.push(("rust_volume_l".into(), m.rust_volume_l));
+        row.push(("ice_volume_l".into(), m.ice_volume_l));
+        row.push((
+            "freeze_thaw_cycles".into(),
+            self.state.reactions.freeze_thaw_cycles as f64,
+        ));
+        row.push(("loose_voxels".into(), m.loose_voxels as f64));
+        row.push((
+            "kinetic_energy_j".into(),
+            crate::springs::kinetic_energy_j(&self.state, &self.materials),
+        ));
+        row.push(("max_displacement_m".into(), m.max_displacement_m));
+        row.push(("crack_points".into(), self.state.cracks.points.len() as f64));
+        row.push((
+            "fallen_pieces".into(),
+            self.state.pieces.fallen.len() as f64,
+        ));
+        row.push(("rust_exposed_voxels".into(), m.rust_exposed_voxels as f64));
+        row.push((
+            "nonfinite_values".into(),
+            self.state.solver.nonfinite_count as f64,
+        ));
         for (i, s) in STAGES.iter().enumerate() {
             row.push((format!("ms_{s}"), self.times.last[i].as_secs_f64() * 1000.0));
         }
@@ -245,9 +295,127 @@ impl Simulation {
             .fold(0xcbf2_9ce4_8422_2325u64, |h, &p| crate::rng::mix64(h ^ p))
     }
 
+    /// Mechanics totals over the voxels in the wall (one parallel pass).
+    pub fn mechanics_summary(&self) -> MechanicsSummary {
+        use rayon::prelude::*;
+        let v = &self.state.voxels;
+        let l = &self.state.lattice;
+        let vol_l = l.h.powi(3) * 1000.0;
+        let rust = MaterialId::Rust as u8;
+        let ice = MaterialId::Ice as u8;
+        let f = |i: usize| -> MechanicsSummary {
+            let mut m = MechanicsSummary::default();
+            if v.flags[i] & FALLEN != 0 {
+                return m;
+            }
+            if v.material[i] == rust {
+                m.rust_volume_l = v.growth[i] as f64 * vol_l;
+                if v.flags[i] & crate::voxel::EXPOSED != 0 {
+                    m.rust_exposed_voxels = 1;
+                }
+            } else if v.material[i] == ice {
+                m.ice_volume_l = v.growth[i] as f64 * vol_l;
+            }
+            if v.flags[i] & crate::voxel::LOOSE != 0 {
+                m.loose_voxels = 1;
+            }
+            let c = l.cell_centre(v.cell[i] as usize);
+            let p = v.pos[i];
+            let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
+            m.max_displacement_m = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            m
+        };
+        let pool = &self.pool;
+        // Fixed chunks summed in order: the result does not depend on the thread count.
+        const CHUNK: usize = 1 << 14;
+        let n = v.len();
+        let parts: Vec<MechanicsSummary> = pool.install(|| {
+            (0..n.div_ceil(CHUNK))
+                .into_par_iter()
+                .map(|c| {
+                    (c * CHUNK..((c + 1) * CHUNK).min(n))
+                        .fold(MechanicsSummary::default(), |a, i| a.add(&f(i)))
+                })
+                .collect()
+        });
+        parts
+            .iter()
+            .fold(MechanicsSummary::default(), |a, b| a.add(b))
+    }
+
+    /// The springs as (a, b, intact): voxel ids at each end (each spring once, from the end in
+    /// an even lattice direction) for every lattice spring between voxels in the wall.
+    pub fn springs(&self) -> (Vec<u32>, Vec<u32>, Vec<bool>) {
+        let (l, v) = (&self.state.lattice, &self.state.voxels);
+        let (mut a, mut b, mut intact) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..v.len() {
+            if !v.in_wall(i) {
+                continue;
+            }
+            for k in (0..crate::lattice::NEIGHBOURS).step_by(2) {
+                if let Some(w) = l.neighbour_voxel(v.cell[i] as usize, k) {
+                    a.push(i as u32);
+                    b.push(w);
+                    intact.push(
+                        v.springs[i] & (1 << k) != 0 && v.springs[w as usize] & (1 << (k ^ 1)) != 0,
+                    );
+                }
+            }
+        }
+        (a, b, intact)
+    }
+
+    /// Assigned crack points (patch axes, m), their crack id (0.. in order of appearance) and
+    /// the crack edges (pairs of indices into the points).
+    pub fn cracks(&self) -> crate::cracks::CrackView {
+        self.state.cracks.assigned()
+    }
+
+    /// The pieces that fell, in order.
+    pub fn fallen_pieces(&self) -> &[crate::falling::FallenPiece] {
+        &self.state.pieces.fallen
+    }
+
+    /// Non-finite values caught so far (count) and the first reports (stage, step, voxel).
+    pub fn nonfinite_reports(&self) -> (u64, &[crate::springs::NonFiniteReport]) {
+        (
+            self.state.solver.nonfinite_count,
+            &self.state.solver.nonfinite,
+        )
+    }
+
+    /// Writes the cracks as polylines in ASCII PLY (see [`crate::cracks::write_cracks_ply`]).
+    pub fn export_cracks_ply(&self, path: &std::path::Path) -> Result<(), crate::OutputError> {
+        crate::cracks::write_cracks_ply(path, &self.state.cracks)
+    }
+
+    /// Writes fallen piece `piece` (its voxels at the positions they fell from) as GLB.
+    /// Returns false when there is no such piece.
+    pub fn export_piece_glb(
+        &self,
+        piece: usize,
+        path: &std::path::Path,
+    ) -> Result<bool, crate::OutputError> {
+        let Some(p) = self.state.pieces.fallen.get(piece) else {
+            return Ok(false);
+        };
+        let member: std::collections::HashSet<u32> = p.voxels.iter().copied().collect();
+        let meshes = crate::mesh::surface_mesh(&self.state.lattice, &self.state.voxels, |v| {
+            member.contains(&(v as u32))
+        });
+        crate::mesh::write_glb(path, &meshes)?;
+        Ok(true)
+    }
+
     /// Bytes of state per voxel, lattice included.
     pub fn bytes_per_voxel(&self) -> f64 {
-        let bytes = self.state.voxels.heap_bytes() + self.state.lattice.occupancy.capacity() * 4;
+        let sv = &self.state.solver;
+        let bytes = self.state.voxels.heap_bytes()
+            + self.state.lattice.occupancy.capacity() * 4
+            + 4 * (sv.rest_scale.capacity()
+                + sv.stamp.capacity()
+                + sv.touch.capacity()
+                + sv.anchor.capacity());
         bytes as f64 / self.state.voxels.len().max(1) as f64
     }
 }

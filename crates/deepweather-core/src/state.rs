@@ -29,6 +29,8 @@ pub struct EventCounters {
     pub springs_broken: u64,
     /// Springs broken in the current step (connectivity runs only when > 0).
     pub broken_this_step: u64,
+    /// `space` voxels converted into a product by growth (same id, new material).
+    pub converted_voxels: u64,
 }
 
 /// Everything that changes during a run.
@@ -38,6 +40,14 @@ pub struct State {
     pub voxels: VoxelSet,
     pub water: WaterLedger,
     pub events: EventCounters,
+    /// Mechanics: solver state and per-voxel scratch (`springs`).
+    pub solver: crate::springs::SolverState,
+    /// Reaction bookkeeping (`reactions`).
+    pub reactions: crate::reactions::ReactionState,
+    /// Crack points and cracks (`cracks`).
+    pub cracks: crate::cracks::CrackSet,
+    /// Loose and fallen pieces (`connectivity`, `falling`).
+    pub pieces: crate::falling::PieceSet,
 }
 
 impl Default for Lattice {
