@@ -43,7 +43,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         .copied()
         .filter(|&v| {
             let v = v as usize;
-            voxels.growth[v] >= 2.0 && voxels.flags[v] & (LOOSE | FALLEN) == 0
+            voxels.growth[v] >= 2.0 && voxels.flags[v] & FALLEN == 0
         })
         .collect();
     let mut new_products = Vec::new();

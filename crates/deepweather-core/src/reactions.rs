@@ -36,7 +36,7 @@
 use crate::material::MaterialId;
 use crate::sim::StepContext;
 use crate::state::State;
-use crate::voxel::{FALLEN, FROST_DAMAGED, LOOSE};
+use crate::voxel::{FALLEN, FROST_DAMAGED};
 use rayon::prelude::*;
 
 /// Seconds in a (Julian) year.
@@ -113,7 +113,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let r_ice = mats.get(MaterialId::Ice).expansion_ratio.max(1.0);
     let theta_iron = mats.get(MaterialId::Iron).theta_s;
     let theta_rust = rust.theta_s;
-    let live = |flags: u8| flags & (FALLEN | LOOSE) == 0;
+    let live = |flags: u8| flags & FALLEN == 0;
 
     // Corrosion of rust voxels that still hold iron and are wet.
     let df = mp.corrosion_rate_um_per_year * 1e-6 / YEAR_S

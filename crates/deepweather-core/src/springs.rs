@@ -28,7 +28,7 @@ use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 use crate::state::State;
-use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED, LOOSE};
+use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
 
 /// Most non-finite reports kept (the count goes on).
 const MAX_REPORTS: usize = 16;
@@ -206,10 +206,30 @@ pub fn partner(
     Some(w as usize)
 }
 
-/// Whether the solver moves voxel `v` (not fixed, loose or fallen).
+/// Whether the solver moves voxel `v` (not fixed or fallen).
 #[inline]
 pub fn movable(voxels: &VoxelSet, v: usize) -> bool {
-    voxels.flags[v] & (FIXED | LOOSE | FALLEN) == 0
+    voxels.flags[v] & (FIXED | FALLEN) == 0
+}
+
+/// The voxel (in the wall) whose home is the lattice neighbour of `cell` — at lattice
+/// coordinates `(ix, iy, kz)` — in direction `k`, bounds checked.
+#[inline]
+pub fn contact(
+    lattice: &Lattice,
+    voxels: &VoxelSet,
+    stride: &[isize; NEIGHBOURS],
+    cell: usize,
+    (ix, iy, kz): (usize, usize, usize),
+    k: usize,
+) -> Option<usize> {
+    let o = OFFSETS[k];
+    let ok = |i: usize, d: i32, n: usize| (d >= 0 || i > 0) && (d <= 0 || i + 1 < n);
+    if !(ok(ix, o[0], lattice.nx) && ok(iy, o[1], lattice.ny) && ok(kz, o[2], lattice.nk())) {
+        return None;
+    }
+    let w = lattice.occupancy[(cell as isize + stride[k]) as usize];
+    (w != crate::lattice::EMPTY && voxels.flags[w as usize] & FALLEN == 0).then_some(w as usize)
 }
 
 /// Parity colour of a voxel's home cell.
@@ -243,8 +263,10 @@ fn activate(
         stamp[v] = epoch;
         out.push(v as u32);
     }
+    let cell = voxels.cell[v] as usize;
+    let at = lattice.coords(cell);
     for k in 0..NEIGHBOURS {
-        if let Some(w) = partner(lattice, voxels, stride, v, k) {
+        if let Some(w) = contact(lattice, voxels, stride, cell, at, k) {
             if movable(voxels, w) && stamp[w] != epoch {
                 stamp[w] = epoch;
                 out.push(w as u32);
@@ -269,15 +291,22 @@ fn relax(
     let x = voxels.pos[v];
     let mut f = [0.0f32, -pairs.mass[voxels.material[v] as usize] * g, 0.0];
     let mut ksum = 0.0f32;
+    let cell = voxels.cell[v] as usize;
+    let at = lattice.coords(cell);
     for k in 0..NEIGHBOURS {
-        let Some(w) = partner(lattice, voxels, stride, v, k) else {
+        let Some(w) = contact(lattice, voxels, stride, cell, at, k) else {
             continue;
         };
+        let intact = voxels.springs[v] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
         let (kk, _) = pairs.pair(voxels, v, w);
         let y = voxels.pos[w];
         let d = [y[0] - x[0], y[1] - x[1], y[2] - x[2]];
         let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
+        // A broken spring still carries compression: cracked material in contact.
+        if !intact && len >= rest {
+            continue;
+        }
         // Paper Eq. 2 with the transmission factor of Eq. 3 folded into kk.
         let s = kk * (len - rest) / len;
         f[0] += s * d[0];

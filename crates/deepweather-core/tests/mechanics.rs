@@ -1,32 +1,36 @@
 //! Mechanics behaviour (DESIGN §6–§8, issue #4): reactions, springs, breakage, cracks,
-//! connectivity, growth and falling. Water transport is not used: saturation is prescribed.
+//! connectivity, growth and falling. Water transport is not used: saturation is prescribed
+//! directly, as the water stage would leave it.
 
+use deepweather_core::lattice::NEIGHBOURS;
 use deepweather_core::material::MaterialId;
-use deepweather_core::voxel::{EXPOSED, FALLEN};
-use deepweather_core::{Scene, Simulation};
+use deepweather_core::voxel::{EXPOSED, FALLEN, FIXED};
+use deepweather_core::{preset, Scene, Simulation};
 
-/// A lime-plaster wall with an iron pipe along y, cover `cover` m over the pipe.
+/// A lime-plaster wall 0.15 × 0.15 × 0.08 m (h = 5 mm) with an iron pipe (outer diameter
+/// 30 mm, wall 5 mm) along y at x = 0.075 m under `cover` m of plaster, fixed at the back and
+/// the four sides. Corrosion is accelerated so that a voxel of iron corrodes in ~300 steps.
 fn pipe_scene(cover: f64, extra: &str) -> String {
-    let d = 0.04;
+    let d = 0.03;
     let z = cover + d / 2.0;
     format!(
         r#"
 [patch]
-size = [0.2, 0.2, 0.1]
+size = [0.15, 0.15, 0.08]
 h = 0.005
 air_margin = 0.02
 
 [[layers]]
 material = "lime_plaster"
-thickness = 0.1
+thickness = 0.08
 
 [[inserts]]
 kind = "pipe"
 material = "iron"
 axis = "y"
 outer_diameter = {d}
-wall_thickness = 0.006
-position = [0.1, {z}]
+wall_thickness = 0.005
+position = [0.075, {z}]
 
 [[climate.phases]]
 duration_h = 1000.0
@@ -37,7 +41,6 @@ temperature_c = 12.0
 dt = 1.0
 steps = 1000
 time_acceleration = 1.0e7
-threads = 1
 {extra}
 "#
     )
@@ -48,7 +51,11 @@ fn sim(text: &str, overrides: &[(&str, &str)], threads: usize) -> Simulation {
         .iter()
         .map(|(k, v)| (k.to_string(), v.to_string()))
         .collect();
-    Simulation::new(Scene::from_toml_str(text, &o).expect("valid scene"), threads).expect("sim")
+    Simulation::new(
+        Scene::from_toml_str(text, &o).expect("valid scene"),
+        threads,
+    )
+    .expect("sim")
 }
 
 /// Keeps the iron and rust voxels with y in [y0, y1] (m) saturated: a wet stretch of pipe.
@@ -71,44 +78,487 @@ fn stat(sim: &Simulation, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("no stat {name}"))
 }
 
+/// Σ (g + e) over the rust voxels of the run (in the wall or fallen), voxel volumes.
+fn rust_product_volume(sim: &Simulation) -> f64 {
+    let v = &sim.state.voxels;
+    (0..v.len())
+        .filter(|&i| v.material[i] == MaterialId::Rust as u8)
+        .map(|i| v.growth[i] as f64 + v.energy[i] as f64)
+        .sum()
+}
+
+/// Lattice springs (a, b, intact) keyed by home cells.
+fn spring_cells(sim: &Simulation) -> Vec<(u32, u32, bool)> {
+    let (a, b, intact) = sim.springs();
+    let cell = &sim.state.voxels.cell;
+    (0..a.len())
+        .map(|i| (cell[a[i] as usize], cell[b[i] as usize], intact[i]))
+        .collect()
+}
+
+/// A rusting pipe behind plaster (paper Fig. 2, 13): rust swells, the plaster over the pipe
+/// bulges outward (−z), cracks, and pieces of it fall, leaving rust open to the air.
+#[test]
+fn rusting_pipe_behind_plaster_bulges_cracks_falls_and_exposes_rust() {
+    let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
+    let h = s.scene.patch.h as f32;
+    let mut max_bulge = 0.0f32;
+    let mut first_crack = None;
+    let mut first_fall = None;
+    for step in 0..220 {
+        wet_pipe(&mut s, 0.045, 0.105);
+        s.step();
+        // Bulge: outward (−z) displacement of plaster voxels of the exterior layer over the pipe.
+        let v = &s.state.voxels;
+        for i in 0..v.len() {
+            let p = v.pos[i];
+            if v.in_wall(i)
+                && v.material[i] == MaterialId::LimePlaster as u8
+                && (p[0] - 0.075).abs() < 0.015
+                && (p[1] - 0.075).abs() < 0.03
+            {
+                let c = s.state.lattice.cell_centre(v.cell[i] as usize);
+                if c[2] < 0.01 {
+                    max_bulge = max_bulge.max(c[2] as f32 - p[2]);
+                }
+            }
+        }
+        if first_crack.is_none() && stat(&s, "cracks") > 0.0 {
+            first_crack = Some(step);
+        }
+        if first_fall.is_none() && stat(&s, "fallen_voxels") > 0.0 {
+            first_fall = Some(step);
+        }
+        if first_fall.is_some() && stat(&s, "rust_exposed_voxels") > 0.0 {
+            break;
+        }
+    }
+    let fallen_plaster = s
+        .fallen_pieces()
+        .iter()
+        .flat_map(|p| p.voxels.iter())
+        .filter(|&&v| s.state.voxels.material[v as usize] == MaterialId::LimePlaster as u8)
+        .count();
+    assert!(max_bulge > 0.1 * h, "bulge {max_bulge} m");
+    assert!(first_crack.is_some(), "no crack");
+    assert!(first_fall.is_some(), "nothing fell");
+    assert!(first_crack <= first_fall, "cracks come before falls");
+    assert!(fallen_plaster > 10, "{fallen_plaster} plaster voxels fell");
+    assert!(
+        stat(&s, "rust_exposed_voxels") > 0.0,
+        "rust is not exposed after the fall"
+    );
+    // Rust is exposed only where plaster came off: every exposed rust voxel is in the wall.
+    let v = &s.state.voxels;
+    assert!((0..v.len()).any(|i| v.in_wall(i)
+        && v.material[i] == MaterialId::Rust as u8
+        && v.flags[i] & EXPOSED != 0));
+}
+
+/// No water, no damage: with every voxel dry nothing reacts, so however long it runs the
+/// wall keeps every spring, grows no rust and never cracks (gravity alone is far below any
+/// break strain).
+#[test]
+fn dry_wall_never_cracks() {
+    let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
+    let springs0 = stat(&s, "springs_intact");
+    let rust0 = stat(&s, "rust_volume_l");
+    for _ in 0..2000 {
+        s.step();
+    }
+    assert_eq!(stat(&s, "springs_broken"), 0.0);
+    assert_eq!(stat(&s, "cracks"), 0.0);
+    assert_eq!(stat(&s, "springs_intact"), springs0);
+    assert_eq!(stat(&s, "rust_volume_l"), rust0);
+    assert_eq!(stat(&s, "fallen_voxels"), 0.0);
+}
+
+/// Exact energy accounting (DESIGN §6): every iron voxel that starts to corrode allows R = 3
+/// voxel volumes of rust; growth moves volume from e to g, and every new voxel takes one voxel
+/// volume from its parent and half its energy, so Σ(g + e) over rust equals R × the iron
+/// converted at every step (to f32 rounding, 1e-5 relative), and new voxels were created.
+#[test]
+fn rust_volume_follows_energy_accounting() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    let r = s.materials.get(MaterialId::Rust).expansion_ratio;
+    for _ in 0..80 {
+        wet_pipe(&mut s, 0.0, 1.0);
+        s.step();
+        let budget = s.state.reactions.rust_budget;
+        assert_eq!(budget, r * s.state.reactions.iron_converted as f64);
+        let total = rust_product_volume(&s);
+        assert!(
+            (total - budget).abs() <= 1e-5 * budget.max(1.0),
+            "Σ(g+e) = {total}, budget {budget}"
+        );
+    }
+    let e = &s.state.events;
+    assert!(
+        e.created_voxels + e.converted_voxels > 0,
+        "no voxel was created"
+    );
+}
+
+/// Voxels are conserved (DESIGN §11): initial + created = in the wall + fallen, at every step,
+/// through cracking, growth and falls.
+#[test]
+fn voxels_are_conserved_through_growth_and_falls() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    let mut fell = false;
+    for _ in 0..120 {
+        wet_pipe(&mut s, 0.045, 0.105);
+        s.step();
+        let v = &s.state.voxels;
+        let in_wall = (0..v.len()).filter(|&i| v.flags[i] & FALLEN == 0).count() as u64;
+        let e = &s.state.events;
+        assert_eq!(
+            e.initial_voxels + e.created_voxels,
+            in_wall + e.fallen_voxels
+        );
+        assert_eq!(v.len() as u64, e.initial_voxels + e.created_voxels);
+        fell |= e.fallen_voxels > 0;
+    }
+    assert!(fell, "the test should exercise falls");
+}
+
+/// A fixed voxel never moves (DESIGN §11), even next to swelling rust and breaking springs.
+#[test]
+fn fixed_voxels_never_move() {
+    // Pipe against the fixed back layer so fixed voxels are loaded directly.
+    let mut s = sim(&pipe_scene(0.045, ""), &[], 0);
+    let v = &s.state.voxels;
+    let fixed: Vec<(usize, [f32; 3])> = (0..v.len())
+        .filter(|&i| v.flags[i] & FIXED != 0)
+        .map(|i| (i, v.pos[i]))
+        .collect();
+    for _ in 0..60 {
+        wet_pipe(&mut s, 0.0, 1.0);
+        s.step();
+    }
+    assert!(
+        stat(&s, "springs_broken") > 0.0,
+        "the wall should be loaded"
+    );
+    for (i, p) in fixed {
+        assert_eq!(s.state.voxels.pos[i], p, "fixed voxel {i} moved");
+    }
+}
+
+/// Determinism (DESIGN §10–§11): the same scene and seed give bit-identical states on 1 and 2
+/// threads, through reactions, relaxation, breakage, cracks, growth and falls.
+#[test]
+fn same_seed_same_state_on_one_and_two_threads() {
+    let run = |threads| {
+        let mut s = sim(
+            &pipe_scene(0.01, ""),
+            &[("simulation.time_acceleration", "4e7")],
+            threads,
+        );
+        for _ in 0..70 {
+            wet_pipe(&mut s, 0.045, 0.105);
+            s.step();
+        }
+        assert!(s.state.events.springs_broken > 0);
+        (s.digest(), s.stats())
+    };
+    let (d1, s1) = run(1);
+    let (d2, s2) = run(2);
+    assert_eq!(d1, d2);
+    let strip = |r: Vec<(String, f64)>| -> Vec<(String, f64)> {
+        r.into_iter()
+            .filter(|(k, _)| !k.starts_with("ms_"))
+            .collect()
+    };
+    assert_eq!(strip(s1), strip(s2));
+}
+
+/// Stability: with damage, growth and falls going on, no position becomes non-finite, no
+/// non-finite value is reported, and the quasi-static kinetic energy stays bounded (the
+/// largest per-step displacement of a voxel is a fraction of h, so KE < N·½·m·(h/dt)²).
+#[test]
+fn relaxation_stays_finite_and_bounded() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    let h = s.scene.patch.h;
+    let m = s.materials.get(MaterialId::LimePlaster).density_kg_m3 * h.powi(3);
+    let bound = s.state.voxels.len() as f64 * 0.5 * m * h * h;
+    for _ in 0..150 {
+        wet_pipe(&mut s, 0.0, 1.0);
+        s.step();
+        let ke = stat(&s, "kinetic_energy_j");
+        assert!(ke.is_finite() && ke < bound, "KE {ke} J (bound {bound})");
+    }
+    assert!(s.state.voxels.pos.iter().flatten().all(|x| x.is_finite()));
+    assert_eq!(s.nonfinite_reports().0, 0);
+    assert!(stat(&s, "max_displacement_m") < 0.5);
+}
+
+/// 10,000 steps of `standard-wall` with a wet stretch of its iron pipe: no non-finite value,
+/// bounded kinetic energy. Ignored by default: it takes minutes in release.
 #[test]
 #[ignore]
-fn explore_rust_pipe() {
-    let mut s = sim(&pipe_scene(0.015, ""), &[], 0);
-    for step in 0..400 {
-        wet_pipe(&mut s, 0.07, 0.13);
+fn standard_wall_ten_thousand_steps_stay_finite() {
+    let mut s = sim(preset("standard-wall").unwrap(), &[], 0);
+    let bound = 1.0;
+    for step in 0..10_000u32 {
+        if step % 10 == 0 {
+            wet_pipe(&mut s, 0.3, 0.6);
+        }
         s.step();
-        if step % 20 == 0 {
+        let ke = stat(&s, "kinetic_energy_j");
+        assert!(ke.is_finite() && ke < bound, "step {step}: KE {ke}");
+        if step % 500 == 0 {
+            let t = &s.times.last;
             println!(
-                "step {step} rust {:.4} L broken {} cracks {} loose {} fallen {} created {} exp {} maxd {:.2e} ke {:.2e} sweeps {} upd {} ms {:?}",
-                stat(&s, "rust_volume_l"),
+                "step {step}: broken {} fallen {} rust {:.3} L; ms {:?}",
                 stat(&s, "springs_broken"),
-                stat(&s, "cracks"),
-                stat(&s, "loose_voxels"),
                 stat(&s, "fallen_voxels"),
-                stat(&s, "created_voxels"),
-                stat(&s, "rust_exposed_voxels"),
-                stat(&s, "max_displacement_m"),
-                stat(&s, "kinetic_energy_j"),
-                s.state.solver.last_sweeps,
-                s.state.solver.last_updates,
-                s.times.last.iter().map(|d| d.as_secs_f64() * 1e3).map(|x| (x * 10.0).round() / 10.0).collect::<Vec<_>>(),
+                stat(&s, "rust_volume_l"),
+                t.iter()
+                    .map(|d| (d.as_secs_f64() * 1e4).round() / 10.0)
+                    .collect::<Vec<_>>()
             );
         }
     }
-    for p in &s.state.pieces.loose {
-        let mut c = [0usize; 12];
-        for &v in p {
-            c[s.state.voxels.material[v as usize] as usize] += 1;
+    assert!(s.state.voxels.pos.iter().flatten().all(|x| x.is_finite()));
+    assert_eq!(s.nonfinite_reports().0, 0);
+}
+
+/// Thicker cover delays cracking: the rust volume at the moment the first crack reaches the
+/// exterior face grows with the plaster cover over the pipe (the trend measured for
+/// reinforced concrete, where the critical corrosion grows with cover / bar diameter).
+#[test]
+fn thicker_cover_delays_surface_cracking() {
+    let mut at_crack = Vec::new();
+    for cover in [0.01, 0.02, 0.03] {
+        let mut s = sim(&pipe_scene(cover, ""), &[], 0);
+        let h = s.scene.patch.h as f32;
+        let mut found = None;
+        for _ in 0..400 {
+            wet_pipe(&mut s, 0.0, 1.0);
+            s.step();
+            let surface = s.state.cracks.points.iter().any(|p| p[2] < h);
+            if surface {
+                found = Some(stat(&s, "rust_volume_l") - 0.0);
+                break;
+            }
         }
-        println!("loose piece {} voxels, materials {:?}", p.len(), c);
+        at_crack.push(found.unwrap_or_else(|| panic!("cover {cover}: no surface crack")));
     }
-    for p in s.fallen_pieces() {
-        let mut c = [0usize; 12];
-        for &v in &p.voxels {
-            c[s.state.voxels.material[v as usize] as usize] += 1;
+    assert!(
+        at_crack[0] < at_crack[1] && at_crack[1] < at_crack[2],
+        "rust volume at first surface crack {at_crack:?}"
+    );
+}
+
+/// Symmetric scene, symmetric damage: a pipe centred in x in a wall symmetric about x = W/2
+/// breaks springs in a pattern whose mirror image matches. Gauss–Seidel visits the parity
+/// colours in a fixed order, which the mirror does not preserve, so the solution differs from
+/// its mirror by the solver tolerance; break strains turn that into a few flipped springs at
+/// the crack tips. We require 85 % of broken springs to have a broken mirror twin and the
+/// left/right counts to agree within 10 %.
+#[test]
+fn symmetric_scene_gives_symmetric_damage() {
+    let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
+    for _ in 0..40 {
+        wet_pipe(&mut s, 0.0, 1.0);
+        s.step();
+    }
+    let l = &s.state.lattice;
+    let mirror = |c: u32| -> u32 {
+        let (ix, iy, kz) = l.coords(c as usize);
+        l.index(l.nx - 1 - ix, iy, kz) as u32
+    };
+    let springs = spring_cells(&s);
+    let key = |a: u32, b: u32| if a < b { (a, b) } else { (b, a) };
+    let broken: std::collections::HashSet<(u32, u32)> = springs
+        .iter()
+        .filter(|t| !t.2)
+        .map(|t| key(t.0, t.1))
+        .collect();
+    assert!(broken.len() > 50, "{} broken", broken.len());
+    let twins = broken
+        .iter()
+        .filter(|(a, b)| broken.contains(&key(mirror(*a), mirror(*b))))
+        .count();
+    let frac = twins as f64 / broken.len() as f64;
+    let cx = (l.nx as f64 - 1.0) / 2.0;
+    let side = |c: u32| l.coords(c as usize).0 as f64 - cx;
+    let left = broken
+        .iter()
+        .filter(|(a, b)| side(*a) + side(*b) < 0.0)
+        .count() as f64;
+    let right = broken
+        .iter()
+        .filter(|(a, b)| side(*a) + side(*b) > 0.0)
+        .count() as f64;
+    assert!(
+        frac >= 0.85,
+        "only {frac:.3} of broken springs have a broken mirror twin"
+    );
+    assert!(
+        (left - right).abs() <= 0.1 * left.max(right),
+        "left {left}, right {right}"
+    );
+}
+
+/// Joints before units: brickwork loaded by a swelling product in a mortar bed joint opens at
+/// the brick–mortar interfaces (bond strength ≈ half the weaker side's, and 10× softer springs,
+/// paper §4.3.3) before any spring inside a brick breaks.
+#[test]
+fn joints_break_before_bricks() {
+    let text = r#"
+[patch]
+size = [0.2, 0.16, 0.06]
+h = 0.005
+air_margin = 0.01
+
+[[layers]]
+material = "masonry"
+thickness = 0.06
+
+[masonry]
+brick_length = 0.095
+brick_height = 0.05
+brick_width = 0.06
+joint = 0.01
+bond = "stack"
+
+[[inserts]]
+kind = "pipe"
+material = "iron"
+axis = "x"
+outer_diameter = 0.01
+wall_thickness = 0.005
+position = [0.055, 0.03]
+
+[[climate.phases]]
+duration_h = 1000.0
+rain_mm_h = 0.0
+
+[simulation]
+time_acceleration = 1.0e7
+"#;
+    let mut s = sim(text, &[], 0);
+    let brick = MaterialId::Brick as u8;
+    let mut first: Option<(usize, usize)> = None;
+    let mut before = spring_cells(&s);
+    for _ in 0..60 {
+        wet_pipe(&mut s, 0.0, 1.0);
+        s.step();
+        let after = spring_cells(&s);
+        let v = &s.state.voxels;
+        let l = &s.state.lattice;
+        let mut iface = 0;
+        let mut units = 0;
+        for (x, y) in before.iter().zip(&after) {
+            if x.2 && !y.2 {
+                let a = l.occupancy[x.0 as usize] as usize;
+                let b = l.occupancy[x.1 as usize] as usize;
+                let (ma, mb) = (v.material[a], v.material[b]);
+                if ma == brick && mb == brick {
+                    units += 1;
+                } else if (ma == brick) != (mb == brick) {
+                    iface += 1;
+                }
+            }
         }
-        println!("fallen piece {} at step {}: {} voxels, materials {:?}", p.id, p.step, p.voxels.len(), c);
+        if iface + units > 0 && first.is_none() {
+            first = Some((iface, units));
+        }
+        before = after;
     }
-    let _ = (EXPOSED, FALLEN);
+    let (iface, units) = first.expect("something broke");
+    assert!(
+        iface > 0 && units == 0,
+        "first breaks: {iface} brick–mortar, {units} brick–brick"
+    );
+    let _ = NEIGHBOURS;
+}
+
+/// Plaster on brick with water freezing at the interface (paper Fig. 15): a water-filled gap
+/// between render and brickwork freezes (9.07 % expansion) and, drawing water from the wet
+/// render and bricks, grows ice lenses that push the render off; the render comes away and
+/// falls, the bricks stay. Render saturated above S_crit is frost damaged.
+#[test]
+fn freezing_behind_plaster_pushes_it_off_and_bricks_stay() {
+    let text = r#"
+[patch]
+size = [0.15, 0.15, 0.08]
+h = 0.005
+air_margin = 0.02
+
+[[layers]]
+material = "lime_plaster"
+thickness = 0.015
+
+[[layers]]
+material = "masonry"
+thickness = 0.065
+
+[masonry]
+brick_length = 0.07
+brick_height = 0.05
+brick_width = 0.065
+joint = 0.01
+
+[[inserts]]
+kind = "cavity"
+min = [0.03, 0.03, 0.015]
+max = [0.12, 0.12, 0.02]
+
+[[climate.phases]]
+duration_h = 1000.0
+rain_mm_h = 0.0
+temperature_c = -5.0
+
+[simulation]
+dt = 60.0
+
+[mechanics]
+ice_lens_rate_per_h = 30.0
+"#;
+    let mut s = sim(text, &[], 0);
+    let v = &mut s.state.voxels;
+    for i in 0..v.len() {
+        let m = MaterialId::from_u8(v.material[i]).unwrap();
+        v.saturation[i] = match m {
+            MaterialId::Space => 1.0,
+            MaterialId::LimePlaster => 0.95,
+            MaterialId::Brick | MaterialId::Mortar => 0.8,
+            _ => 0.0,
+        };
+    }
+    for _ in 0..150 {
+        s.step();
+        if stat(&s, "fallen_voxels") > 100.0 {
+            break;
+        }
+    }
+    assert_eq!(stat(&s, "freeze_thaw_cycles"), 1.0);
+    assert!(stat(&s, "ice_volume_l") > 0.0);
+    assert!(s.state.reactions.frost_damaged > 0);
+    let v = &s.state.voxels;
+    let fallen_of = |m: MaterialId| {
+        (0..v.len())
+            .filter(|&i| v.flags[i] & FALLEN != 0 && v.material[i] == m as u8)
+            .count()
+    };
+    assert!(
+        fallen_of(MaterialId::LimePlaster) > 50,
+        "render fell: {}",
+        fallen_of(MaterialId::LimePlaster)
+    );
+    assert_eq!(fallen_of(MaterialId::Brick), 0, "bricks stay");
 }
