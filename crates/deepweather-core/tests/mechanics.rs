@@ -139,6 +139,12 @@ fn rusting_pipe_behind_plaster_bulges_cracks_falls_and_exposes_rust() {
         .flat_map(|p| p.voxels.iter())
         .filter(|&&v| s.state.voxels.material[v as usize] == MaterialId::LimePlaster as u8)
         .count();
+    println!(
+        "bulge {max_bulge:.4} m, first crack step {first_crack:?}, first fall step {first_fall:?}, \
+         {fallen_plaster} plaster voxels fell, {} rust exposed, rust {:.4} L",
+        stat(&s, "rust_exposed_voxels"),
+        stat(&s, "rust_volume_l")
+    );
     assert!(max_bulge > 0.1 * h, "bulge {max_bulge} m");
     assert!(first_crack.is_some(), "no crack");
     assert!(first_fall.is_some(), "nothing fell");
@@ -356,6 +362,7 @@ fn thicker_cover_delays_surface_cracking() {
         }
         at_crack.push(found.unwrap_or_else(|| panic!("cover {cover}: no surface crack")));
     }
+    println!("rust volume (L) at the first surface crack for covers 10/20/30 mm: {at_crack:?}");
     assert!(
         at_crack[0] < at_crack[1] && at_crack[1] < at_crack[2],
         "rust volume at first surface crack {at_crack:?}"
@@ -480,6 +487,7 @@ time_acceleration = 1.0e7
         before = after;
     }
     let (iface, units) = first.expect("something broke");
+    println!("first breaks: {iface} brick–mortar, {units} brick–brick");
     assert!(
         iface > 0 && units == 0,
         "first breaks: {iface} brick–mortar, {units} brick–brick"

@@ -2,10 +2,12 @@
 
 use deepweather_core::mesh::{surface_mesh, write_glb};
 use deepweather_core::stats::STAGES;
-use deepweather_core::voxel::{FALLEN, FIXED};
+use deepweather_core::voxel::{FALLEN, FIXED, LOOSE};
 use deepweather_core::Simulation;
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use pyo3::exceptions::PyIndexError;
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
 
 use crate::errors::{output_err, scene_err};
 use crate::scene::PyScene;
@@ -165,6 +167,98 @@ impl PySimulation {
             .map(|f| f & FALLEN != 0)
             .collect();
         PyArray1::from_vec(py, v)
+    }
+
+    /// Whether each voxel is loose (cut off from every fixed voxel, not yet fallen).
+    #[getter]
+    fn loose<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let v: Vec<bool> = self
+            .inner
+            .state
+            .voxels
+            .flags
+            .iter()
+            .map(|f| f & LOOSE != 0)
+            .collect();
+        PyArray1::from_vec(py, v)
+    }
+
+    /// The lattice springs between voxels in the wall, each once: a dict of numpy arrays
+    /// `a`, `b` (voxel ids at each end, uint32) and `intact` (bool).
+    fn springs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (a, b, intact) = py.allow_threads(|| self.inner.springs());
+        let d = PyDict::new(py);
+        d.set_item("a", PyArray1::from_vec(py, a))?;
+        d.set_item("b", PyArray1::from_vec(py, b))?;
+        d.set_item("intact", PyArray1::from_vec(py, intact))?;
+        Ok(d)
+    }
+
+    /// The crack points assigned to cracks: a dict with `points` ((N, 3) float32, patch axes,
+    /// m), `crack` (crack id per point, uint32, 0.. in order of appearance) and `edges`
+    /// ((E, 2) uint32 indices into `points`: each crack is a tree of edges).
+    fn cracks<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = self.inner.cracks();
+        let d = PyDict::new(py);
+        d.set_item("points", vec3(py, &c.points)?)?;
+        d.set_item("crack", PyArray1::from_vec(py, c.crack))?;
+        let n = c.edges.len();
+        let flat: Vec<u32> = c.edges.iter().flat_map(|&(a, b)| [a, b]).collect();
+        d.set_item("edges", PyArray1::from_vec(py, flat).reshape([n, 2])?)?;
+        Ok(d)
+    }
+
+    /// The pieces that fell, in order: a list of dicts with `id`, `step`, `time_s` and
+    /// `voxels` (uint32 voxel ids).
+    fn fallen_pieces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let out = PyList::empty(py);
+        for p in self.inner.fallen_pieces() {
+            let d = PyDict::new(py);
+            d.set_item("id", p.id)?;
+            d.set_item("step", p.step)?;
+            d.set_item("time_s", p.time_s)?;
+            d.set_item("voxels", PyArray1::from_slice(py, &p.voxels))?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Non-finite values caught so far: (count, [(stage, step, voxel), ...] first reports).
+    fn nonfinite_reports(&self) -> (u64, Vec<(String, u64, u32)>) {
+        let (n, r) = self.inner.nonfinite_reports();
+        (
+            n,
+            r.iter()
+                .map(|x| (x.stage.to_string(), x.step, x.voxel))
+                .collect(),
+        )
+    }
+
+    /// Writes the cracks as polylines (ASCII PLY: vertices with a `crack` id, edges).
+    fn export_cracks_ply(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let sim = &self.inner;
+        py.allow_threads(|| sim.export_cracks_ply(&path))
+            .map_err(output_err)
+    }
+
+    /// Writes fallen piece number `piece` as a GLB file (its voxels where they fell from).
+    fn export_piece_glb(
+        &self,
+        py: Python<'_>,
+        piece: usize,
+        path: std::path::PathBuf,
+    ) -> PyResult<()> {
+        let sim = &self.inner;
+        let found = py
+            .allow_threads(|| sim.export_piece_glb(piece, &path))
+            .map_err(output_err)?;
+        if !found {
+            return Err(PyIndexError::new_err(format!(
+                "no fallen piece {piece} ({} fell)",
+                sim.fallen_pieces().len()
+            )));
+        }
+        Ok(())
     }
 
     /// Raw flag bits per voxel (1 fixed, 2 loose, 4 exposed, 8 fallen, 16 frost-damaged).
