@@ -31,7 +31,7 @@ pub const NONE: u32 = u32::MAX;
 
 /// The assigned crack points, their crack ids (0.. in order of appearance) and the crack edges
 /// (pairs of indices into `points`).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CrackView {
     pub points: Vec<[f32; 3]>,
     pub crack: Vec<u32>,
@@ -39,7 +39,7 @@ pub struct CrackView {
 }
 
 /// Crack points and cracks.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct CrackSet {
     /// Position of each crack point, patch coordinates, m (fixed once placed).
     pub points: Vec<[f32; 3]>,

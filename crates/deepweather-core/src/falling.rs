@@ -17,7 +17,7 @@ use crate::state::State;
 use crate::voxel::{FALLEN, LOOSE};
 
 /// A piece that fell.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FallenPiece {
     /// Index of the piece (0, 1, … in order of falling).
     pub id: u32,
@@ -30,7 +30,7 @@ pub struct FallenPiece {
 }
 
 /// Loose pieces waiting to fall, and fallen pieces.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PieceSet {
     /// Loose pieces not (yet) fallen, each ascending.
     pub loose: Vec<Vec<u32>>,

@@ -43,7 +43,7 @@ use rayon::prelude::*;
 const YEAR_S: f64 = 365.25 * 86400.0;
 
 /// Bookkeeping of the reactions.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReactionState {
     /// Whether the candidate lists were built.
     pub initialised: bool,

@@ -42,7 +42,7 @@ pub struct NonFiniteReport {
 }
 
 /// Stiffness and break strain of every pair of materials (DESIGN §7).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairTable {
     /// Spring constant t·E_ab·h within one material (and one brick), N/m.
     pub k_same: [f32; MATERIAL_COUNT],
@@ -107,7 +107,7 @@ impl PairTable {
 }
 
 /// Persistent state of the solver and the per-voxel scratch the mechanics stages share.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct SolverState {
     /// Linear growth g^⅓ per voxel (the rest-length scale), kept by [`crate::expansion`].
     pub rest_scale: Vec<f32>,
@@ -134,9 +134,11 @@ pub struct SolverState {
     /// Ends of the springs broken in the current step (for connectivity).
     pub broken_ends: Vec<u32>,
     /// Material pair table, built on first use.
+    #[serde(skip)]
     pub pairs: Option<PairTable>,
     /// Non-finite values caught so far, and the first few reports.
     pub nonfinite_count: u64,
+    #[serde(skip)]
     pub nonfinite: Vec<NonFiniteReport>,
     /// Sweeps done and voxels updated in the last step (diagnostics).
     pub last_sweeps: u32,
