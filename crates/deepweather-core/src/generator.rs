@@ -215,7 +215,7 @@ fn masonry_at(scene: &Scene, x: f64, y: f64, zl: f64) -> (MaterialId, u64) {
     let key = 1
         + (((wythe as u64) << 48)
             | (((course as u64) & 0xFFFF) << 32)
-            | (((unit as i64 + 1) as u64 & 0xFFFF_FFF) << 2)
+            | (((unit as i64 + 1) as u64 & 0x0FFF_FFFF) << 2)
             | sub);
     (brick, key)
 }

@@ -23,6 +23,7 @@
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
 pub mod breakage;
+pub mod calibrate;
 pub mod climate;
 pub mod connectivity;
 pub mod cracks;
@@ -35,6 +36,7 @@ pub mod growth;
 pub mod lattice;
 pub mod material;
 pub mod mesh;
+pub mod particles;
 pub mod reactions;
 pub mod rng;
 pub mod scene;

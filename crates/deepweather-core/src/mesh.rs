@@ -71,6 +71,7 @@ fn face_visible(lattice: &Lattice, voxels: &VoxelSet, v: usize, k: usize) -> boo
 
 /// The voxel surface mesh of the voxels for which `include(v)` holds, one mesh per material
 /// present. Positions are the displaced voxel centres ± h/2.
+#[allow(clippy::needless_range_loop)]
 pub fn surface_mesh(
     lattice: &Lattice,
     voxels: &VoxelSet,

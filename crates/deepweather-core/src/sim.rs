@@ -7,7 +7,7 @@ use crate::error::SceneError;
 use crate::generator::{generate, Layout};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::{PhaseParams, Scene};
-use crate::state::{EventCounters, State};
+use crate::state::{EventCounters, State, WaterLedger};
 use crate::stats::{StageTimes, STAGES};
 use crate::voxel::FALLEN;
 use crate::{
@@ -92,6 +92,11 @@ impl Simulation {
             initial_voxels: voxels.len() as u64,
             ..Default::default()
         };
+        let moisture = water::setup(&scene, &materials, &lattice)?;
+        let water = WaterLedger {
+            initial_l: water::held_l(&voxels, &materials, scene.patch.h),
+            ..Default::default()
+        };
         Ok(Simulation {
             scene,
             materials,
@@ -99,6 +104,8 @@ impl Simulation {
                 lattice,
                 voxels,
                 events,
+                water,
+                moisture,
                 ..Default::default()
             },
             layout,
@@ -189,6 +196,19 @@ impl Simulation {
         total
     }
 
+    /// Water in flight, litres: particle water plus the rounding carry of the water stage.
+    pub fn in_flight_l(&self) -> f64 {
+        self.state.particles.water_l() + self.state.water.carry_l
+    }
+
+    /// Water balance residual, litres: initial + rain in − (held + in flight + run-off +
+    /// drained + evaporated + reacted + fallen). Zero to rounding (DESIGN §11).
+    pub fn water_residual_l(&self) -> f64 {
+        self.state
+            .water
+            .residual_l(self.water_held_l(), self.state.particles.water_l())
+    }
+
     /// The current stats row: ordered (column, value) pairs. Columns are never renamed;
     /// later stages add columns.
     pub fn stats(&self) -> Vec<(String, f64)> {
@@ -207,6 +227,15 @@ impl Simulation {
         row.push(("runoff_l".into(), w.runoff_l));
         row.push(("drained_l".into(), w.drained_l));
         row.push(("evaporated_l".into(), w.evaporated_l));
+        row.push(("in_flight_l".into(), self.in_flight_l()));
+        row.push(("reacted_l".into(), w.reacted_l));
+        row.push(("fallen_water_l".into(), w.fallen_l));
+        row.push(("initial_water_l".into(), w.initial_l));
+        row.push(("water_residual_l".into(), self.water_residual_l()));
+        row.push((
+            "particles_in_flight".into(),
+            self.state.particles.len() as f64,
+        ));
         row.push((
             "springs_intact".into(),
             self.state.voxels.intact_springs() as f64,
@@ -237,6 +266,7 @@ impl Simulation {
             digest::floats(9, &v.energy),
             digest::words(10, &v.springs),
             digest::words(11, &self.state.lattice.occupancy),
+            digest_particles(&self.state),
             self.step_index,
             self.time_s.to_bits(),
         ];
@@ -245,9 +275,49 @@ impl Simulation {
             .fold(0xcbf2_9ce4_8422_2325u64, |h, &p| crate::rng::mix64(h ^ p))
     }
 
-    /// Bytes of state per voxel, lattice included.
+    /// Bytes of state per voxel, lattice included (particles and the continuum scratch of
+    /// the water stage not counted).
     pub fn bytes_per_voxel(&self) -> f64 {
         let bytes = self.state.voxels.heap_bytes() + self.state.lattice.occupancy.capacity() * 4;
         bytes as f64 / self.state.voxels.len().max(1) as f64
     }
+}
+
+/// Digest of the water particles and the water ledger.
+fn digest_particles(state: &State) -> u64 {
+    let p = &state.particles;
+    let flat = |a: &[[f32; 3]]| -> Vec<f32> { a.iter().flatten().copied().collect() };
+    let w = &state.water;
+    let ledger = [
+        w.rain_in_l,
+        w.runoff_l,
+        w.drained_l,
+        w.evaporated_l,
+        w.carry_l,
+    ];
+    let parts = [
+        digest::words(
+            21,
+            &p.id
+                .iter()
+                .flat_map(|&x| [x as u32, (x >> 32) as u32])
+                .collect::<Vec<_>>(),
+        ),
+        digest::floats(22, &flat(&p.pos)),
+        digest::floats(23, &flat(&p.vel)),
+        digest::words(
+            24,
+            &p.water_l
+                .iter()
+                .chain(ledger.iter())
+                .flat_map(|x| [x.to_bits() as u32, (x.to_bits() >> 32) as u32])
+                .collect::<Vec<_>>(),
+        ),
+        digest::words(25, &p.cell),
+        digest::words(26, &p.tries.iter().map(|&t| t as u32).collect::<Vec<_>>()),
+        digest::bytes(27, &p.flags),
+    ];
+    parts
+        .iter()
+        .fold(0x9e37_79b9_7f4a_7c15u64, |h, &x| crate::rng::mix64(h ^ x))
 }

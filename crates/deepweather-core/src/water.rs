@@ -1,10 +1,1106 @@
-//! Stage 1 — water: rain particles spawned on exposed surfaces in the rain area, moved
-//! through empty and porous cells, absorbed by Russian roulette (paper §4.3.1, Eq. 5–6).
+//! Stage 1 — water (paper §4.3.1, DESIGN §5, docs/MODEL.md "Water").
 //!
-//! NOT YET IMPLEMENTED (issue #3): this stage does nothing yet.
+//! Rain falls on the exterior face inside the rain area (whole face, rectangle, ellipse or a
+//! greyscale PNG mask) with the intensity and direction of the climate phase (a vector, or
+//! wind speed and angle turned into driving rain with ISO 15927-3: I = (2/9)·U·R^(8/9)·cos θ).
+//! Two transport modes write the same `voxels.saturation` field (s = θ/θ_s):
+//!
+//! - `particles` (default, the paper's method): `nps` particles per simulated second, each
+//!   carrying p_w = a·i/(nps·3600) litres (Eq. 5), fly through empty cells under gravity (so
+//!   cracks and gaps conduct water), land on exposed porous voxels, and random-walk through
+//!   porous cells, hops chosen in proportion to the cells' conductance (permeability), with
+//!   Russian roulette at every visited cell (Eq. 6, oriented: fuller voxels absorb less,
+//!   saturated voxels never). Excess water moves on; particles that cannot enter run off;
+//!   particles that leave the patch behind the face drain.
+//! - `diffusion`: an explicit finite-volume solver of Eq. 4 with D = D₀·e^{B·θ_r}, substepped
+//!   for stability, over the wet region only; the rain is a flux boundary that turns into a
+//!   ponded (θ = θ_s) boundary once the surface saturates, the excess running off.
+//!
+//! Dry phases dry the exposed voxels. The ledger in `State::water` closes to rounding every
+//! step: initial + rain in = held + in flight + run-off + drained + evaporated + reacted + fallen.
 
+use rayon::prelude::*;
+
+use crate::calibrate::{derive, MoistureParams, ABSORPTION_TABLE};
+use crate::error::SceneError;
+use crate::lattice::{Lattice, EMPTY, OFFSETS};
+use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
+use crate::particles::{ParticleSet, ENTERED, STUCK, WALKING};
+use crate::rng::{Rng, Stream};
+use crate::scene::{PhaseParams, RainParams, RainShape, Scene, Transport};
 use crate::sim::StepContext;
 use crate::state::State;
+use crate::voxel::{VoxelSet, EXPOSED, FALLEN};
+
+/// Standard gravity, m/s².
+pub const GRAVITY_M_S2: f64 = 9.81;
+/// Most hops one particle walks per step before it waits for the next step.
+pub const MAX_HOPS_PER_STEP: u32 = 20_000;
+/// Most free-flight substeps of one particle per step.
+pub const MAX_FLIGHT_SUBSTEPS: u32 = 20_000;
+/// Most surface re-entries of one landing (ponded intake ratio cap).
+pub const MAX_TRIES: u16 = 64;
+/// Speed of water leaving a porous surface into an empty cell, m/s (a film running off).
+pub const FILM_SPEED_M_S: f64 = 0.2;
+/// Continuum: cells below this relative water content θ_r exchange no water with each other
+/// (they still receive it), so the cost follows the wet front.
+pub const WET_THRESHOLD: f64 = 1e-4;
+/// Largest face-intensity ratio I/R of a rain direction vector (drops nearly horizontal).
+pub const MAX_DRIVING_RATIO: f64 = 20.0;
+
+/// The rain on the face in one phase.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FaceRain {
+    /// Intensity through the exterior face, mm/h.
+    pub intensity_mm_h: f64,
+    /// Unit direction the drops travel (patch axes).
+    pub direction: [f64; 3],
+}
+
+/// Rain on the exterior face for a phase: with wind (speed U > 0), driving rain per
+/// ISO 15927-3, I = (2/9)·U·R^(8/9)·cos θ, drops travelling along (U sin θ, −v, U cos θ)
+/// with v the drop speed; otherwise R·d_z/|d_y| for the direction d (R on a horizontal
+/// surface; the ratio capped at `MAX_DRIVING_RATIO`).
+pub fn face_rain(phase: &PhaseParams, rain: &RainParams) -> FaceRain {
+    let r = phase.rain_mm_h.max(0.0);
+    if phase.wind_speed_m_s > 0.0 {
+        let th = phase.wind_angle_deg.to_radians();
+        let u = phase.wind_speed_m_s;
+        let intensity = (2.0 / 9.0) * u * r.powf(8.0 / 9.0) * th.cos().max(0.0);
+        let d = normalise([u * th.sin(), -rain.speed_m_s, u * th.cos()]);
+        return FaceRain {
+            intensity_mm_h: intensity,
+            direction: d,
+        };
+    }
+    let d = normalise(phase.rain_direction);
+    let intensity = if d[2] > 0.0 {
+        r * (d[2] / d[1].abs().max(1e-12)).min(MAX_DRIVING_RATIO)
+    } else {
+        0.0
+    };
+    FaceRain {
+        intensity_mm_h: intensity,
+        direction: d,
+    }
+}
+
+fn normalise(v: [f64; 3]) -> [f64; 3] {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if n > 0.0 {
+        [v[0] / n, v[1] / n, v[2] / n]
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
+/// An axis-aligned box of lattice cells, [lo, hi) per axis (x, y, kz).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CellBox {
+    pub lo: [usize; 3],
+    pub hi: [usize; 3],
+}
+
+impl CellBox {
+    fn of(ix: usize, iy: usize, kz: usize) -> CellBox {
+        CellBox {
+            lo: [ix, iy, kz],
+            hi: [ix + 1, iy + 1, kz + 1],
+        }
+    }
+    fn union(a: Option<CellBox>, b: Option<CellBox>) -> Option<CellBox> {
+        match (a, b) {
+            (None, x) | (x, None) => x,
+            (Some(a), Some(b)) => Some(CellBox {
+                lo: [0, 1, 2].map(|k| a.lo[k].min(b.lo[k])),
+                hi: [0, 1, 2].map(|k| a.hi[k].max(b.hi[k])),
+            }),
+        }
+    }
+    fn grow(self, n: usize, dims: [usize; 3]) -> CellBox {
+        CellBox {
+            lo: [0, 1, 2].map(|k| self.lo[k].saturating_sub(n)),
+            hi: [0, 1, 2].map(|k| (self.hi[k] + n).min(dims[k])),
+        }
+    }
+    fn contains(&self, ix: usize, iy: usize, kz: usize) -> bool {
+        ix >= self.lo[0]
+            && ix < self.hi[0]
+            && iy >= self.lo[1]
+            && iy < self.hi[1]
+            && kz >= self.lo[2]
+            && kz < self.hi[2]
+    }
+    fn cells(&self) -> usize {
+        (0..3).map(|k| self.hi[k] - self.lo[k]).product()
+    }
+}
+
+/// Counters of the water stage (for performance reports), cumulative.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WaterCounters {
+    /// Particle-steps processed (each particle handled in a step counts once).
+    pub particles_processed: u64,
+    /// Random-walk hops.
+    pub hops: u64,
+    /// Free-flight substeps.
+    pub flight_substeps: u64,
+    /// Continuum cell updates (cells × substeps).
+    pub cell_updates: u64,
+    /// Continuum substeps.
+    pub substeps: u64,
+}
+
+/// Derived water parameters and scratch of a run (not part of the physical state except
+/// `next_particle`, which the digest includes through the particles' ids).
+#[derive(Clone, Debug, Default)]
+pub struct MoistureState {
+    /// Per material code: the derived parameters (calibrate.rs).
+    pub params: Vec<MoistureParams>,
+    /// Per material code: absorption lookup table over s.
+    pub tables: Vec<Vec<f32>>,
+    /// Rain weight ∈ [0, 1] of each face column `ix + nx·iy`.
+    pub weight: Vec<f32>,
+    /// Cumulative weights (for drawing a column).
+    pub cdf: Vec<f64>,
+    /// Rain area a of Eq. 5, m².
+    pub area_m2: f64,
+    /// Serial number of the next particle.
+    pub next_particle: u64,
+    /// Counters.
+    pub counters: WaterCounters,
+    /// Continuum: wet region (cells with θ_r ≥ `WET_THRESHOLD`).
+    pub wet: Option<CellBox>,
+    cur: Vec<f64>,
+    next: Vec<f64>,
+    landing: Vec<u32>,
+    exposed: Vec<u32>,
+    geometry_key: Option<(usize, u64, u64)>,
+}
+
+/// Builds the water setup of a run: derived material parameters and the rain area (loading
+/// the PNG mask for `shape = "mask"`).
+pub fn setup(
+    scene: &Scene,
+    materials: &MaterialTable,
+    lattice: &Lattice,
+) -> Result<MoistureState, SceneError> {
+    let h = lattice.h;
+    let params: Vec<MoistureParams> = MaterialId::ALL
+        .iter()
+        .map(|&m| derive(materials.get(m), h))
+        .collect();
+    let tables = params.iter().map(|p| p.walk.curve.table()).collect();
+    let weight = rain_weights(&scene.rain, lattice)?;
+    let mut cdf = Vec::with_capacity(weight.len());
+    let mut acc = 0.0;
+    for &w in &weight {
+        acc += w as f64;
+        cdf.push(acc);
+    }
+    Ok(MoistureState {
+        params,
+        tables,
+        area_m2: acc * h * h,
+        weight,
+        cdf,
+        ..Default::default()
+    })
+}
+
+/// Rain weight of each face column (cell centre inside the area; the mask's grey level).
+pub fn rain_weights(rain: &RainParams, lattice: &Lattice) -> Result<Vec<f32>, SceneError> {
+    let (nx, ny, h) = (lattice.nx, lattice.ny, lattice.h);
+    let mask = if rain.shape == RainShape::Mask {
+        Some(load_mask(&rain.mask)?)
+    } else {
+        None
+    };
+    let mut w = vec![0.0f32; nx * ny];
+    let [x0, y0, x1, y1] = rain.rect;
+    for iy in 0..ny {
+        for ix in 0..nx {
+            let x = (ix as f64 + 0.5) * h;
+            let y = (iy as f64 + 0.5) * h;
+            w[ix + nx * iy] = match rain.shape {
+                RainShape::Face => 1.0,
+                RainShape::Rect => {
+                    if x >= x0 && x <= x1 && y >= y0 && y <= y1 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+                RainShape::Ellipse => {
+                    let cx = 0.5 * (x0 + x1.min(nx as f64 * h));
+                    let cy = 0.5 * (y0 + y1.min(ny as f64 * h));
+                    let rx = 0.5 * (x1.min(nx as f64 * h) - x0);
+                    let ry = 0.5 * (y1.min(ny as f64 * h) - y0);
+                    let (u, v) = ((x - cx) / rx, (y - cy) / ry);
+                    if u * u + v * v <= 1.0 {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+                RainShape::Mask => {
+                    let (mw, mh, px) = mask.as_ref().expect("mask loaded");
+                    // Image row 0 is the top of the face.
+                    let u = ((ix as f64 + 0.5) / nx as f64 * *mw as f64) as usize;
+                    let v = ((1.0 - (iy as f64 + 0.5) / ny as f64) * *mh as f64) as usize;
+                    px[u.min(mw - 1) + mw * v.min(mh - 1)]
+                }
+            };
+        }
+    }
+    Ok(w)
+}
+
+/// Loads a PNG as grey levels in [0, 1] (colour images by luminance, alpha multiplies).
+pub fn load_mask(path: &str) -> Result<(usize, usize, Vec<f32>), SceneError> {
+    let err = |m: String| SceneError::new("rain.mask", format!("`{path}`: {m}"));
+    let file = std::fs::File::open(path).map_err(|e| err(format!("cannot open: {e}")))?;
+    let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
+    decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| err(format!("not a PNG image: {e}")))?;
+    let mut buf = vec![0u8; reader.output_buffer_size()];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| err(format!("cannot decode the PNG image: {e}")))?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    if w == 0 || h == 0 {
+        return Err(err("the image is empty".into()));
+    }
+    let ch = match info.color_type {
+        png::ColorType::Grayscale => 1,
+        png::ColorType::GrayscaleAlpha => 2,
+        png::ColorType::Rgb => 3,
+        png::ColorType::Rgba => 4,
+        png::ColorType::Indexed => return Err(err("indexed colour was not expanded".into())),
+    };
+    let mut px = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let row = &buf[y * info.line_size..(y + 1) * info.line_size];
+        for x in 0..w {
+            let p = &row[x * ch..(x + 1) * ch];
+            let (g, a) = match ch {
+                1 => (p[0] as f32, 255.0),
+                2 => (p[0] as f32, p[1] as f32),
+                3 => (
+                    0.2126 * p[0] as f32 + 0.7152 * p[1] as f32 + 0.0722 * p[2] as f32,
+                    255.0,
+                ),
+                _ => (
+                    0.2126 * p[0] as f32 + 0.7152 * p[1] as f32 + 0.0722 * p[2] as f32,
+                    p[3] as f32,
+                ),
+            };
+            px.push((g / 255.0) * (a / 255.0));
+        }
+    }
+    Ok((w, h, px))
+}
 
 /// Runs the water stage for one step.
-pub fn run(_state: &mut State, _ctx: &StepContext) {}
+pub fn run(state: &mut State, ctx: &StepContext) {
+    let rain = face_rain(ctx.phase, &ctx.scene.rain);
+    refresh_geometry(state);
+    match ctx.scene.simulation.transport {
+        Transport::Particles => run_particles(state, ctx, &rain),
+        Transport::Diffusion => {
+            // Particles left over from a mode switch still finish their paths.
+            if !state.particles.is_empty() {
+                run_particles(
+                    state,
+                    ctx,
+                    &FaceRain {
+                        intensity_mm_h: 0.0,
+                        ..rain
+                    },
+                );
+            }
+            run_diffusion(state, ctx, &rain);
+        }
+    }
+    if rain.intensity_mm_h <= 0.0 {
+        dry(state, ctx);
+    }
+}
+
+/// Rebuilds the exposed-voxel list and the continuum landing cells when the geometry changed.
+fn refresh_geometry(state: &mut State) {
+    let key = (
+        state.voxels.len(),
+        state.events.fallen_voxels,
+        state.events.created_voxels,
+    );
+    let ms = &mut state.moisture;
+    if ms.geometry_key == Some(key) {
+        return;
+    }
+    ms.geometry_key = Some(key);
+    let v = &state.voxels;
+    ms.exposed = (0..v.len() as u32)
+        .filter(|&i| {
+            let f = v.flags[i as usize];
+            f & EXPOSED != 0 && f & FALLEN == 0 && ms.params[v.material[i as usize] as usize].porous
+        })
+        .collect();
+    let lat = &state.lattice;
+    ms.landing = vec![u32::MAX; lat.nx * lat.ny];
+    for col in 0..lat.nx * lat.ny {
+        if ms.weight.get(col).copied().unwrap_or(0.0) <= 0.0 {
+            continue;
+        }
+        let (ix, iy) = (col % lat.nx, col / lat.nx);
+        for kz in 0..lat.nk() {
+            let c = lat.index(ix, iy, kz);
+            let w = lat.occupancy[c];
+            if w != EMPTY && v.flags[w as usize] & FALLEN == 0 {
+                ms.landing[col] = kz as u32;
+                break;
+            }
+        }
+    }
+}
+
+/// Drying of exposed porous voxels in a dry phase: s ← s·exp(−rate·dt).
+fn dry(state: &mut State, ctx: &StepContext) {
+    let h3_l = ctx.scene.patch.h.powi(3) * 1000.0;
+    let v = &mut state.voxels;
+    let mut evaporated = 0.0;
+    for &i in &state.moisture.exposed {
+        let i = i as usize;
+        let s0 = v.saturation[i];
+        if s0 <= 0.0 {
+            continue;
+        }
+        let p = ctx.materials.by_code(v.material[i]);
+        let keep = (-p.drying_rate_per_h * ctx.dt / 3600.0).exp();
+        let s1 = (s0 as f64 * keep) as f32;
+        v.saturation[i] = s1;
+        evaporated += (s0 as f64 - s1 as f64) * p.theta_s * h3_l;
+    }
+    state.water.evaporated_l += evaporated;
+}
+
+/// Where a particle went at the end of its processing in a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Fate {
+    Alive,
+    Absorbed,
+    RunOff,
+    Drained,
+}
+
+/// Read-only context of the particle walk.
+struct Walk<'a> {
+    lat: &'a Lattice,
+    material: &'a [u8],
+    flags: &'a [u8],
+    params: &'a [MoistureParams],
+    tables: &'a [Vec<f32>],
+    cap_l: [f64; MATERIAL_COUNT],
+    tries: [f64; MATERIAL_COUNT],
+    dt: f64,
+}
+
+impl Walk<'_> {
+    #[inline]
+    fn voxel_at(&self, cell: usize) -> Option<usize> {
+        let w = self.lat.occupancy[cell];
+        if w == EMPTY || self.flags[w as usize] & FALLEN != 0 {
+            None
+        } else {
+            Some(w as usize)
+        }
+    }
+
+    #[inline]
+    fn absorbs(&self, v: usize, s: f32, rng: &mut Rng) -> bool {
+        let t = &self.tables[self.material[v] as usize];
+        let x = (s.clamp(0.0, 1.0) as f64 * (ABSORPTION_TABLE - 1) as f64) as usize;
+        rng.uniform() < t[x] as f64
+    }
+}
+
+/// Deposits `water` (plus the rounding carry) into voxel saturation `sat` of capacity
+/// `cap_l`; returns the water the particle still carries (0 when done). What was actually
+/// stored (after f32 rounding) is exactly what leaves the particle and the carry.
+#[inline]
+fn deposit(sat: &mut f32, cap_l: f64, water: f64, carry: &mut f64) -> f64 {
+    let s0 = *sat as f64;
+    let want = water + *carry;
+    let target = (s0 + want / cap_l).min(1.0);
+    let s1 = target as f32;
+    *sat = s1;
+    let stored = (s1 as f64 - s0) * cap_l;
+    let left = want - stored;
+    if target >= 1.0 && left > 1e-6 * cap_l {
+        *carry = 0.0;
+        left
+    } else {
+        *carry = left;
+        0.0
+    }
+}
+
+#[allow(clippy::needless_range_loop)]
+fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
+    let State {
+        lattice,
+        voxels,
+        water,
+        particles,
+        moisture,
+        ..
+    } = state;
+    let h = lattice.h;
+    let q_face = rain.intensity_mm_h / 3.6e6; // m/s
+    let mut cap_l = [0.0; MATERIAL_COUNT];
+    let mut tries = [0.0; MATERIAL_COUNT];
+    for m in 0..MATERIAL_COUNT {
+        let p = &moisture.params[m];
+        cap_l[m] = p.theta_s * h * h * h * 1000.0;
+        tries[m] = if p.film || !p.porous {
+            1.0
+        } else if q_face > 0.0 {
+            (p.intake_m_s / q_face).min(MAX_TRIES as f64)
+        } else {
+            MAX_TRIES as f64
+        };
+    }
+
+    // Spawn: nps particles per simulated second, p_w = a·i/(nps·3600) litres (Eq. 5).
+    let nps = ctx.scene.rain.particles_per_s;
+    if rain.intensity_mm_h > 0.0 && moisture.area_m2 > 0.0 && nps > 0.0 {
+        let n = ((ctx.time_s + ctx.dt) * nps).floor() - (ctx.time_s * nps).floor();
+        let p_w = moisture.area_m2 * rain.intensity_mm_h / (nps * 3600.0);
+        let total = *moisture.cdf.last().expect("columns");
+        let d = rain.direction;
+        let speed = ctx.scene.rain.speed_m_s;
+        let margin_z = lattice.margin as f64 * h;
+        let top = lattice.ny as f64 * h;
+        for k in 0..n as u64 {
+            let mut rng = Rng::new(ctx.seed, Stream::Rain, ctx.step, k);
+            let u = rng.uniform() * total;
+            let col = moisture
+                .cdf
+                .partition_point(|&c| c <= u)
+                .min(moisture.cdf.len() - 1);
+            let (ix, iy) = (col % lattice.nx, col / lattice.nx);
+            let tx = (ix as f64 + rng.uniform()) * h;
+            let ty = (iy as f64 + rng.uniform()) * h;
+            // Start in front of the face, back along the drop's path (inside the lattice).
+            let mut back = (margin_z - 1e-6 * h) / d[2];
+            if d[1] < 0.0 {
+                back = back.min((top - 1e-6 * h - ty) / -d[1]);
+            }
+            let pos = [tx - d[0] * back, ty - d[1] * back, -d[2] * back];
+            let vel = [d[0] * speed, d[1] * speed, d[2] * speed];
+            particles.push(
+                moisture.next_particle,
+                pos.map(|x| x as f32),
+                vel.map(|x| x as f32),
+                p_w,
+            );
+            moisture.next_particle += 1;
+            water.rain_in_l += p_w;
+        }
+    }
+
+    let walk = Walk {
+        lat: lattice,
+        material: &voxels.material,
+        flags: &voxels.flags,
+        params: &moisture.params,
+        tables: &moisture.tables,
+        cap_l,
+        tries,
+        dt: ctx.dt,
+    };
+    let sat = &mut voxels.saturation;
+    let mut keep = vec![true; particles.len()];
+    let mut counters = moisture.counters;
+    for i in 0..particles.len() {
+        if particles.flags[i] & STUCK != 0 {
+            continue;
+        }
+        counters.particles_processed += 1;
+        let mut rng = Rng::new(ctx.seed, Stream::Walk, ctx.step, particles.id[i]);
+        let fate = advance(
+            &walk,
+            particles,
+            i,
+            sat,
+            &mut water.carry_l,
+            &mut rng,
+            &mut counters,
+        );
+        let w = particles.water_l[i];
+        match fate {
+            Fate::Alive => {}
+            Fate::Absorbed => keep[i] = false,
+            Fate::RunOff => {
+                water.runoff_l += w;
+                keep[i] = false;
+            }
+            Fate::Drained => {
+                water.drained_l += w;
+                keep[i] = false;
+            }
+        }
+    }
+    moisture.counters = counters;
+    particles.retain(&keep);
+}
+
+/// Moves particle `i` for one step: free flight and walk, until it is absorbed, runs off,
+/// drains, or runs out of this step's budget.
+fn advance(
+    walk: &Walk,
+    ps: &mut ParticleSet,
+    i: usize,
+    sat: &mut [f32],
+    carry: &mut f64,
+    rng: &mut Rng,
+    counters: &mut WaterCounters,
+) -> Fate {
+    let lat = walk.lat;
+    let h = lat.h;
+    let mut time_left = walk.dt;
+    let mut flights = 0u32;
+    let mut hops = 0u32;
+    loop {
+        if ps.flags[i] & WALKING == 0 {
+            // Free flight through empty cells (semi-implicit Euler under gravity).
+            let mut p = ps.pos[i].map(|x| x as f64);
+            let mut v = ps.vel[i].map(|x| x as f64);
+            let landed = loop {
+                if time_left <= 0.0 || flights >= MAX_FLIGHT_SUBSTEPS {
+                    ps.pos[i] = p.map(|x| x as f32);
+                    ps.vel[i] = v.map(|x| x as f32);
+                    counters.flight_substeps += flights as u64;
+                    return Fate::Alive;
+                }
+                flights += 1;
+                let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(0.05);
+                let dtau = (0.3 * h / speed).min(time_left);
+                time_left -= dtau;
+                v[1] -= GRAVITY_M_S2 * dtau;
+                let prev = p;
+                for k in 0..3 {
+                    p[k] += v[k] * dtau;
+                }
+                let Some(cell) = lat.cell_at(p) else {
+                    counters.flight_substeps += flights as u64;
+                    // In front of the face: run-off; behind it: drainage out of the patch.
+                    return if p[2] < 0.0 {
+                        Fate::RunOff
+                    } else {
+                        Fate::Drained
+                    };
+                };
+                let Some(vox) = walk.voxel_at(cell) else {
+                    continue;
+                };
+                let m = walk.material[vox] as usize;
+                let mp = &walk.params[m];
+                let entered = ps.flags[i] & ENTERED != 0;
+                if !mp.porous {
+                    if !entered {
+                        counters.flight_substeps += flights as u64;
+                        return Fate::RunOff;
+                    }
+                    // Inside a crack: slide down along the obstacle.
+                    p = prev;
+                    if !slide(walk, &mut p, &mut v) {
+                        ps.flags[i] |= STUCK;
+                        ps.pos[i] = p.map(|x| x as f32);
+                        counters.flight_substeps += flights as u64;
+                        return Fate::Alive;
+                    }
+                    continue;
+                }
+                // Landing on a porous surface: ponded intake gives it `tries` entries.
+                let n = stochastic_round(walk.tries[m], rng);
+                if n == 0 && !entered {
+                    counters.flight_substeps += flights as u64;
+                    return Fate::RunOff;
+                }
+                let n = n.max(1);
+                ps.flags[i] |= ENTERED;
+                if mp.film {
+                    // Film (iron): deposit or run on; it cannot be entered.
+                    if walk.absorbs(vox, sat[vox], rng) {
+                        let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
+                        ps.water_l[i] = left;
+                        if left <= 0.0 {
+                            counters.flight_substeps += flights as u64;
+                            return Fate::Absorbed;
+                        }
+                    }
+                    p = prev;
+                    if !slide(walk, &mut p, &mut v) {
+                        ps.flags[i] |= STUCK;
+                        ps.pos[i] = p.map(|x| x as f32);
+                        counters.flight_substeps += flights as u64;
+                        return Fate::Alive;
+                    }
+                    continue;
+                }
+                ps.tries[i] = n - 1;
+                break cell;
+            };
+            counters.flight_substeps += flights as u64;
+            ps.flags[i] |= WALKING;
+            ps.cell[i] = landed as u32;
+            // Roulette at the cell it lands in.
+            let vox = walk.voxel_at(landed).expect("landed on a voxel");
+            let m = walk.material[vox] as usize;
+            if walk.absorbs(vox, sat[vox], rng) {
+                let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
+                ps.water_l[i] = left;
+                if left <= 0.0 {
+                    return Fate::Absorbed;
+                }
+            }
+        }
+
+        // Random walk through porous cells.
+        loop {
+            if hops >= MAX_HOPS_PER_STEP {
+                counters.hops += hops as u64;
+                return Fate::Alive;
+            }
+            hops += 1;
+            let c = ps.cell[i] as usize;
+            let Some(vc) = walk.voxel_at(c) else {
+                // The voxel under it fell or moved: fly from here.
+                ps.flags[i] &= !WALKING;
+                let cc = lat.cell_centre(c);
+                ps.pos[i] = cc.map(|x| x as f32);
+                ps.vel[i] = [0.0; 3];
+                break;
+            };
+            let m = walk.material[vc] as usize;
+            let g = walk.params[m].conductance_m2_s;
+            // Conductance of each face neighbour: open (empty) g, film g, porous harmonic mean.
+            let mut cond = [0.0f64; 6];
+            let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
+            let mut nbv = [usize::MAX; 6];
+            let mut total = 0.0;
+            for k in 0..6 {
+                let Some(n) = lat.neighbour(c, k) else {
+                    continue;
+                };
+                match walk.voxel_at(n) {
+                    None => {
+                        cond[k] = g;
+                        kind[k] = 1;
+                    }
+                    Some(w) => {
+                        let p2 = &walk.params[walk.material[w] as usize];
+                        if p2.film {
+                            cond[k] = g;
+                            kind[k] = 2;
+                        } else if p2.porous {
+                            let g2 = p2.conductance_m2_s;
+                            cond[k] = if g + g2 > 0.0 {
+                                2.0 * g * g2 / (g + g2)
+                            } else {
+                                0.0
+                            };
+                            kind[k] = 3;
+                        }
+                        nbv[k] = w;
+                    }
+                }
+                total += cond[k];
+            }
+            if total <= 0.0 {
+                ps.flags[i] |= STUCK;
+                counters.hops += hops as u64;
+                return Fate::Alive;
+            }
+            let mut u = rng.uniform() * total;
+            let mut k = 0;
+            while k < 5 && (u >= cond[k] || cond[k] == 0.0) {
+                u -= cond[k];
+                k += 1;
+            }
+            while cond[k] == 0.0 {
+                k -= 1;
+            }
+            match kind[k] {
+                1 => {
+                    if ps.tries[i] > 0 {
+                        // Back out onto the ponded surface: re-enters the same cell.
+                        ps.tries[i] -= 1;
+                        if walk.absorbs(vc, sat[vc], rng) {
+                            let left = deposit(&mut sat[vc], walk.cap_l[m], ps.water_l[i], carry);
+                            ps.water_l[i] = left;
+                            if left <= 0.0 {
+                                counters.hops += hops as u64;
+                                return Fate::Absorbed;
+                            }
+                        }
+                        continue;
+                    }
+                    // Leaves into the empty cell as a film flow, under gravity.
+                    let n = lat.neighbour(c, k).expect("open neighbour");
+                    let cc = lat.cell_centre(c);
+                    let nc = lat.cell_centre(n);
+                    let o = OFFSETS[k];
+                    ps.flags[i] &= !WALKING;
+                    ps.pos[i] =
+                        [0, 1, 2].map(|a| (0.5 * (cc[a] + nc[a]) + 0.01 * h * o[a] as f64) as f32);
+                    ps.vel[i] = o.map(|x| (x as f64 * FILM_SPEED_M_S) as f32);
+                    break;
+                }
+                2 => {
+                    let w = nbv[k];
+                    let mw = walk.material[w] as usize;
+                    if walk.absorbs(w, sat[w], rng) {
+                        let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
+                        ps.water_l[i] = left;
+                        if left <= 0.0 {
+                            counters.hops += hops as u64;
+                            return Fate::Absorbed;
+                        }
+                    }
+                }
+                _ => {
+                    let n = lat.neighbour(c, k).expect("porous neighbour");
+                    let w = nbv[k];
+                    ps.cell[i] = n as u32;
+                    let mw = walk.material[w] as usize;
+                    if walk.absorbs(w, sat[w], rng) {
+                        let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
+                        ps.water_l[i] = left;
+                        if left <= 0.0 {
+                            counters.hops += hops as u64;
+                            return Fate::Absorbed;
+                        }
+                    }
+                }
+            }
+        }
+        if time_left <= 0.0 {
+            return Fate::Alive;
+        }
+    }
+}
+
+/// A particle blocked in an empty cell slides down: returns false when the cell below is
+/// blocked too (it pools).
+fn slide(walk: &Walk, p: &mut [f64; 3], v: &mut [f64; 3]) -> bool {
+    let lat = walk.lat;
+    let Some(cell) = lat.cell_at(*p) else {
+        return true;
+    };
+    let centre = lat.cell_centre(cell);
+    *p = centre;
+    *v = [0.0, -FILM_SPEED_M_S, 0.0];
+    match lat.neighbour(cell, 3) {
+        None => true, // falls out of the bottom
+        Some(below) => walk.voxel_at(below).is_none(),
+    }
+}
+
+#[inline]
+fn stochastic_round(x: f64, rng: &mut Rng) -> u16 {
+    let f = x.floor();
+    let n = f as u16 + if rng.uniform() < x - f { 1 } else { 0 };
+    n.min(MAX_TRIES)
+}
+
+/// Per-cell quantities of the continuum, by material.
+#[derive(Clone, Copy)]
+struct Cont {
+    theta_s: f64,
+    theta_i: f64,
+    dtheta: f64,
+    d0: f64,
+    b: f64,
+    porous: bool,
+    film: bool,
+}
+
+impl Cont {
+    /// D(θ_r), m²/s.
+    #[inline]
+    fn d(&self, r: f64) -> f64 {
+        self.d0 * (self.b * r).exp()
+    }
+    /// Kirchhoff potential Φ(θ_r) = ∫₀^θ_r D dθ_r.
+    #[inline]
+    fn phi(&self, r: f64) -> f64 {
+        if self.b.abs() < 1e-9 {
+            self.d0 * r
+        } else {
+            self.d0 * ((self.b * r).exp() - 1.0) / self.b
+        }
+    }
+    #[inline]
+    fn r_of(&self, s: f32) -> f64 {
+        (s as f64 * self.theta_s - self.theta_i) / self.dtheta
+    }
+    #[inline]
+    fn s_of(&self, r: f64) -> f32 {
+        ((self.theta_i + r * self.dtheta) / self.theta_s) as f32
+    }
+}
+
+#[inline]
+fn harmonic(a: f64, b: f64) -> f64 {
+    if a + b > 0.0 {
+        2.0 * a * b / (a + b)
+    } else {
+        0.0
+    }
+}
+
+fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
+    let State {
+        lattice,
+        voxels,
+        water,
+        moisture,
+        ..
+    } = state;
+    let lat = &*lattice;
+    let (nx, ny, nk) = (lat.nx, lat.ny, lat.nk());
+    let dims = [nx, ny, nk];
+    let h = lat.h;
+    let cont: Vec<Cont> = moisture
+        .params
+        .iter()
+        .map(|p| Cont {
+            theta_s: p.theta_s,
+            theta_i: p.theta_i,
+            dtheta: p.delta_theta.max(1e-12),
+            d0: p.d0_m2_s,
+            b: p.b,
+            porous: p.porous,
+            film: p.film,
+        })
+        .collect();
+    let q = rain.intensity_mm_h / 3.6e6;
+    let raining = q > 0.0 && moisture.area_m2 > 0.0;
+    if moisture.cur.len() != lat.cells() {
+        moisture.cur = vec![0.0; lat.cells()];
+        moisture.next = vec![0.0; lat.cells()];
+    }
+    // Landing cells (rain boundary) and their box.
+    let mut rain_box: Option<CellBox> = None;
+    if raining {
+        for (col, &kz) in moisture.landing.iter().enumerate() {
+            if kz != u32::MAX {
+                rain_box =
+                    CellBox::union(rain_box, Some(CellBox::of(col % nx, col / nx, kz as usize)));
+            }
+        }
+    }
+    let Some(mut region) = CellBox::union(moisture.wet.map(|b| b.grow(1, dims)), rain_box) else {
+        return;
+    };
+    let occ = &lat.occupancy;
+    let material = &voxels.material;
+    let flags = &voxels.flags;
+    let voxel_at = |c: usize| -> Option<usize> {
+        let w = occ[c];
+        if w == EMPTY || flags[w as usize] & FALLEN != 0 {
+            None
+        } else {
+            Some(w as usize)
+        }
+    };
+    // Load θ_r from the f32 saturation for every cell of `b` not yet loaded.
+    let mut loaded: Option<CellBox> = None;
+    let mut d_max = 0.0f64;
+    let load = |b: CellBox, loaded: &mut Option<CellBox>, cur: &mut Vec<f64>, d_max: &mut f64| {
+        let b = b.grow(1, dims);
+        let all = CellBox::union(*loaded, Some(b)).expect("box");
+        for kz in all.lo[2]..all.hi[2] {
+            for iy in all.lo[1]..all.hi[1] {
+                for ix in all.lo[0]..all.hi[0] {
+                    if loaded.is_some_and(|l| l.contains(ix, iy, kz)) {
+                        continue;
+                    }
+                    let c = ix + nx * (iy + ny * kz);
+                    if let Some(v) = voxel_at(c) {
+                        let cm = &cont[material[v] as usize];
+                        if cm.porous {
+                            cur[c] = cm.r_of(voxels.saturation[v]);
+                            if !cm.film {
+                                *d_max = d_max.max(cm.d(1.0));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        *loaded = Some(all);
+    };
+    load(region, &mut loaded, &mut moisture.cur, &mut d_max);
+
+    let landing = &moisture.landing;
+    let weight = &moisture.weight;
+    let mut t = 0.0;
+    let mut accepted_l = 0.0;
+    let mut wet = moisture.wet;
+    let mut counters = moisture.counters;
+    while t < ctx.dt * (1.0 - 1e-12) {
+        let dts = if d_max > 0.0 {
+            (h * h / (14.0 * d_max)).min(ctx.dt - t)
+        } else {
+            ctx.dt - t
+        };
+        t += dts;
+        let cur = &moisture.cur;
+        let plane = nx * ny;
+        let r = region;
+        let results: Vec<(f64, f64, Option<CellBox>)> = moisture
+            .next
+            .par_chunks_mut(plane)
+            .enumerate()
+            .filter(|(kz, _)| *kz >= r.lo[2] && *kz < r.hi[2])
+            .map(|(kz, slab)| {
+                let mut acc = 0.0;
+                let mut off = 0.0;
+                let mut wb: Option<CellBox> = None;
+                for iy in r.lo[1]..r.hi[1] {
+                    for ix in r.lo[0]..r.hi[0] {
+                        let c = ix + nx * (iy + ny * kz);
+                        let Some(v) = voxel_at(c) else {
+                            slab[ix + nx * iy] = cur[c];
+                            continue;
+                        };
+                        let cm = &cont[material[v] as usize];
+                        let ri = cur[c];
+                        if !cm.porous {
+                            slab[ix + nx * iy] = ri;
+                            continue;
+                        }
+                        let mut flux = 0.0; // m/s of water volume into the cell, per face area
+                        for k in 0..6 {
+                            let Some(n) = lat.neighbour(c, k) else {
+                                continue;
+                            };
+                            let Some(w) = voxel_at(n) else {
+                                continue;
+                            };
+                            let cn = &cont[material[w] as usize];
+                            if !cn.porous {
+                                continue;
+                            }
+                            let rj = cur[n];
+                            let same = std::ptr::eq(cm, cn);
+                            flux += if cm.film && cn.film {
+                                0.0
+                            } else if cm.film {
+                                let kf = harmonic(cn.dtheta * cn.d(rj), cm.dtheta * cn.d(rj));
+                                kf * (rj - ri).max(0.0) / h
+                            } else if cn.film {
+                                let kf = harmonic(cm.dtheta * cm.d(ri), cn.dtheta * cm.d(ri));
+                                -kf * (ri - rj).max(0.0) / h
+                            } else if ri < WET_THRESHOLD && rj < WET_THRESHOLD {
+                                0.0
+                            } else if same {
+                                cm.dtheta * (cm.phi(rj) - cm.phi(ri)) / h
+                            } else {
+                                harmonic(cm.dtheta * cm.d(ri), cn.dtheta * cn.d(rj)) * (rj - ri) / h
+                            };
+                        }
+                        if raining && landing[ix + nx * iy] == kz as u32 {
+                            let offered = q * weight[ix + nx * iy] as f64;
+                            let pond = if cm.film {
+                                (1.0 - ri).max(0.0) * cm.dtheta * h / dts
+                            } else {
+                                (cm.dtheta * (cm.phi(1.0) - cm.phi(ri)) / (0.5 * h)).max(0.0)
+                            };
+                            let inflow = offered.min(pond);
+                            flux += inflow;
+                            acc += inflow * dts * h * h * 1000.0;
+                            off += offered * dts * h * h * 1000.0;
+                        }
+                        let rn = ri + dts * flux / (h * cm.dtheta);
+                        slab[ix + nx * iy] = rn;
+                        if rn >= WET_THRESHOLD {
+                            wb = CellBox::union(wb, Some(CellBox::of(ix, iy, kz)));
+                        }
+                    }
+                }
+                (acc, off, wb)
+            })
+            .collect();
+        let mut new_wet = None;
+        for (acc, off, wb) in results {
+            accepted_l += acc;
+            water.rain_in_l += off;
+            water.runoff_l += off - acc;
+            new_wet = CellBox::union(new_wet, wb);
+        }
+        counters.cell_updates += region.cells() as u64;
+        counters.substeps += 1;
+        // Copy back the region.
+        let (cur, next) = (&mut moisture.cur, &moisture.next);
+        for kz in region.lo[2]..region.hi[2] {
+            for iy in region.lo[1]..region.hi[1] {
+                let a = region.lo[0] + nx * (iy + ny * kz);
+                let b = region.hi[0] + nx * (iy + ny * kz);
+                cur[a..b].copy_from_slice(&next[a..b]);
+            }
+        }
+        wet = new_wet;
+        if let Some(nr) = CellBox::union(wet.map(|b| b.grow(1, dims)), rain_box) {
+            region = nr;
+            load(region, &mut loaded, &mut moisture.cur, &mut d_max);
+        }
+    }
+    // Write back to the f32 saturation, booking what was actually stored.
+    let mut stored_l = 0.0;
+    if let Some(l) = loaded {
+        let h3_l = h * h * h * 1000.0;
+        for kz in l.lo[2]..l.hi[2] {
+            for iy in l.lo[1]..l.hi[1] {
+                for ix in l.lo[0]..l.hi[0] {
+                    let c = ix + nx * (iy + ny * kz);
+                    let Some(v) = voxel_at(c) else {
+                        continue;
+                    };
+                    let cm = &cont[material[v] as usize];
+                    if !cm.porous {
+                        continue;
+                    }
+                    let s0 = voxels.saturation[v];
+                    if moisture.cur[c] == cm.r_of(s0) {
+                        continue;
+                    }
+                    let s1 = cm.s_of(moisture.cur[c]);
+                    stored_l += (s1 as f64 - s0 as f64) * cm.theta_s * h3_l;
+                    voxels.saturation[v] = s1;
+                }
+            }
+        }
+    }
+    water.carry_l += accepted_l - stored_l;
+    moisture.wet = wet;
+    moisture.counters = counters;
+}
+
+/// Water held in the wall, litres: Σ s·θ_s·h³ over in-wall voxels, in f64.
+pub fn held_l(voxels: &VoxelSet, materials: &MaterialTable, h: f64) -> f64 {
+    let vol_l = h.powi(3) * 1000.0;
+    let mut total = 0.0;
+    for i in 0..voxels.len() {
+        if voxels.flags[i] & FALLEN == 0 {
+            total +=
+                voxels.saturation[i] as f64 * materials.by_code(voxels.material[i]).theta_s * vol_l;
+        }
+    }
+    total
+}
