@@ -101,8 +101,9 @@ pub enum AbsorptionCurve {
     /// Paper Eq. 6 oriented and normalised: P(s) = (σ(s) − σ(1)) / (σ(0) − σ(1)),
     /// σ(s) = 1 / (1 + e^{k·(s − s0)}).
     Sigmoid { k: f64, s0: f64 },
-    /// P(s) = (1 − s)^n (DESIGN §5: closer to the Eq. 4 profile than a symmetric sigmoid).
-    Power { n: f64 },
+    /// P(s) = (1 − s^m)^n: m = 1 is the power curve (1 − s)^n of DESIGN §5 (closer to the
+    /// Eq. 4 profile than a symmetric sigmoid); m > 1 keeps absorbing until nearer saturation.
+    Power { m: f64, n: f64 },
 }
 
 impl AbsorptionCurve {
@@ -114,7 +115,7 @@ impl AbsorptionCurve {
                 let sig = |x: f64| 1.0 / (1.0 + (k * (x - s0)).exp());
                 ((sig(s) - sig(1.0)) / (sig(0.0) - sig(1.0))).clamp(0.0, 1.0)
             }
-            AbsorptionCurve::Power { n } => (1.0 - s).powf(n),
+            AbsorptionCurve::Power { m, n } => (1.0 - s.powf(m)).powf(n),
         }
     }
 
@@ -140,17 +141,13 @@ pub const CALIBRATION_QUANTUM: f64 = 1.0 / 16.0;
 
 /// The candidate absorption curves of the fit.
 pub fn candidate_curves() -> Vec<AbsorptionCurve> {
-    let mut c: Vec<AbsorptionCurve> = [2.0, 3.0, 4.0, 5.0, 6.0, 8.0]
-        .iter()
-        .map(|&n| AbsorptionCurve::Power { n })
-        .collect();
-    for &(k, s0) in &[
-        (10.0, 0.5),
-        (10.0, 0.3),
-        (12.0, 0.2),
-        (16.0, 0.15),
-        (20.0, 0.1),
-    ] {
+    let mut c: Vec<AbsorptionCurve> = Vec::new();
+    for &m in &[1.0, 1.5] {
+        for &n in &[3.0, 4.0, 5.0, 6.0, 8.0] {
+            c.push(AbsorptionCurve::Power { m, n });
+        }
+    }
+    for &(k, s0) in &[(10.0, 0.5), (10.0, 0.3), (12.0, 0.2)] {
         c.push(AbsorptionCurve::Sigmoid { k, s0 });
     }
     c

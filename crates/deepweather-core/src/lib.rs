@@ -44,6 +44,7 @@ pub mod sim;
 pub mod springs;
 pub mod state;
 pub mod stats;
+pub mod validate;
 pub mod voxel;
 pub mod water;
 

@@ -45,6 +45,8 @@ pub const FILM_SPEED_M_S: f64 = 0.2;
 /// Continuum: cells below this relative water content θ_r exchange no water with each other
 /// (they still receive it), so the cost follows the wet front.
 pub const WET_THRESHOLD: f64 = 1e-4;
+/// `cell_mat` marker of a cell that holds no water (empty, fallen or non-porous).
+const NO_WATER: u8 = u8::MAX;
 /// Largest face-intensity ratio I/R of a rain direction vector (drops nearly horizontal).
 pub const MAX_DRIVING_RATIO: f64 = 20.0;
 
@@ -173,6 +175,8 @@ pub struct MoistureState {
     pub wet: Option<CellBox>,
     cur: Vec<f64>,
     next: Vec<f64>,
+    ex: Vec<f64>,
+    cell_mat: Vec<u8>,
     landing: Vec<u32>,
     exposed: Vec<u32>,
     geometry_key: Option<(usize, u64, u64)>,
@@ -844,13 +848,18 @@ impl Cont {
             self.d0 * ((self.b * r).exp() - 1.0) / self.b
         }
     }
+    /// Φ from e = e^{B·θ_r}.
+    #[inline]
+    fn phi_e(&self, e: f64, r: f64) -> f64 {
+        if self.b.abs() < 1e-9 {
+            self.d0 * r
+        } else {
+            self.d0 * (e - 1.0) / self.b
+        }
+    }
     #[inline]
     fn r_of(&self, s: f32) -> f64 {
         (s as f64 * self.theta_s - self.theta_i) / self.dtheta
-    }
-    #[inline]
-    fn s_of(&self, r: f64) -> f32 {
-        ((self.theta_i + r * self.dtheta) / self.theta_s) as f32
     }
 }
 
@@ -874,6 +883,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     let lat = &*lattice;
     let (nx, ny, nk) = (lat.nx, lat.ny, lat.nk());
     let dims = [nx, ny, nk];
+    let plane = nx * ny;
     let h = lat.h;
     let cont: Vec<Cont> = moisture
         .params
@@ -893,6 +903,8 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     if moisture.cur.len() != lat.cells() {
         moisture.cur = vec![0.0; lat.cells()];
         moisture.next = vec![0.0; lat.cells()];
+        moisture.ex = vec![1.0; lat.cells()];
+        moisture.cell_mat = vec![NO_WATER; lat.cells()];
     }
     // Landing cells (rain boundary) and their box.
     let mut rain_box: Option<CellBox> = None;
@@ -910,19 +922,33 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     let occ = &lat.occupancy;
     let material = &voxels.material;
     let flags = &voxels.flags;
-    let voxel_at = |c: usize| -> Option<usize> {
+    // Material code of the porous voxel homed in cell c (or None).
+    let porous_at = |c: usize| -> Option<(usize, usize)> {
         let w = occ[c];
         if w == EMPTY || flags[w as usize] & FALLEN != 0 {
-            None
+            return None;
+        }
+        let m = material[w as usize] as usize;
+        if cont[m].porous {
+            Some((w as usize, m))
         } else {
-            Some(w as usize)
+            None
         }
     };
-    // Load θ_r from the f32 saturation for every cell of `b` not yet loaded.
+    // Loads θ_r from the f32 saturation for every cell of `b` (grown by one) not yet loaded.
     let mut loaded: Option<CellBox> = None;
     let mut d_max = 0.0f64;
-    let load = |b: CellBox, loaded: &mut Option<CellBox>, cur: &mut Vec<f64>, d_max: &mut f64| {
+    let load = |b: CellBox,
+                loaded: &mut Option<CellBox>,
+                cur: &mut [f64],
+                cell_mat: &mut [u8],
+                d_max: &mut f64| {
         let b = b.grow(1, dims);
+        if let Some(l) = *loaded {
+            if (0..3).all(|k| l.lo[k] <= b.lo[k] && l.hi[k] >= b.hi[k]) {
+                return;
+            }
+        }
         let all = CellBox::union(*loaded, Some(b)).expect("box");
         for kz in all.lo[2]..all.hi[2] {
             for iy in all.lo[1]..all.hi[1] {
@@ -931,13 +957,13 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                         continue;
                     }
                     let c = ix + nx * (iy + ny * kz);
-                    if let Some(v) = voxel_at(c) {
-                        let cm = &cont[material[v] as usize];
-                        if cm.porous {
-                            cur[c] = cm.r_of(voxels.saturation[v]);
-                            if !cm.film {
-                                *d_max = d_max.max(cm.d(1.0));
-                            }
+                    cell_mat[c] = NO_WATER;
+                    if let Some((v, m)) = porous_at(c) {
+                        let cm = &cont[m];
+                        cur[c] = cm.r_of(voxels.saturation[v]);
+                        cell_mat[c] = m as u8;
+                        if !cm.film {
+                            *d_max = d_max.max(cm.d(1.0));
                         }
                     }
                 }
@@ -945,7 +971,13 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         }
         *loaded = Some(all);
     };
-    load(region, &mut loaded, &mut moisture.cur, &mut d_max);
+    load(
+        region,
+        &mut loaded,
+        &mut moisture.cur,
+        &mut moisture.cell_mat,
+        &mut d_max,
+    );
 
     let landing = &moisture.landing;
     let weight = &moisture.weight;
@@ -953,6 +985,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     let mut accepted_l = 0.0;
     let mut wet = moisture.wet;
     let mut counters = moisture.counters;
+    let face_l = h * h * 1000.0;
     while t < ctx.dt * (1.0 - 1e-12) {
         let dts = if d_max > 0.0 {
             (h * h / (14.0 * d_max)).min(ctx.dt - t)
@@ -960,9 +993,32 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             ctx.dt - t
         };
         t += dts;
-        let cur = &moisture.cur;
-        let plane = nx * ny;
         let r = region;
+        let rg = region.grow(1, dims);
+        // e^{B·θ_r} of every cell around the region (D = D₀·e, Φ = D₀·(e − 1)/B).
+        {
+            let cur = &moisture.cur;
+            let cmat = &moisture.cell_mat;
+            moisture
+                .ex
+                .par_chunks_mut(plane)
+                .enumerate()
+                .filter(|(kz, _)| *kz >= rg.lo[2] && *kz < rg.hi[2])
+                .for_each(|(kz, slab)| {
+                    for iy in rg.lo[1]..rg.hi[1] {
+                        for ix in rg.lo[0]..rg.hi[0] {
+                            let c = ix + nx * (iy + ny * kz);
+                            let m = cmat[c];
+                            if m != NO_WATER {
+                                slab[ix + nx * iy] = (cont[m as usize].b * cur[c]).exp();
+                            }
+                        }
+                    }
+                });
+        }
+        let cur = &moisture.cur;
+        let ex = &moisture.ex;
+        let cmat = &moisture.cell_mat;
         let results: Vec<(f64, f64, Option<CellBox>)> = moisture
             .next
             .par_chunks_mut(plane)
@@ -975,57 +1031,60 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                 for iy in r.lo[1]..r.hi[1] {
                     for ix in r.lo[0]..r.hi[0] {
                         let c = ix + nx * (iy + ny * kz);
-                        let Some(v) = voxel_at(c) else {
-                            slab[ix + nx * iy] = cur[c];
-                            continue;
-                        };
-                        let cm = &cont[material[v] as usize];
                         let ri = cur[c];
-                        if !cm.porous {
+                        let m = cmat[c] as usize;
+                        if m == NO_WATER as usize {
                             slab[ix + nx * iy] = ri;
                             continue;
                         }
-                        let mut flux = 0.0; // m/s of water volume into the cell, per face area
-                        for k in 0..6 {
-                            let Some(n) = lat.neighbour(c, k) else {
-                                continue;
-                            };
-                            let Some(w) = voxel_at(n) else {
-                                continue;
-                            };
-                            let cn = &cont[material[w] as usize];
-                            if !cn.porous {
+                        let cm = &cont[m];
+                        let di = cm.d0 * ex[c];
+                        let phii = cm.phi_e(ex[c], ri);
+                        // Face neighbours, in lattice::OFFSETS order.
+                        let nbs = [
+                            (ix + 1 < nx).then(|| c + 1),
+                            (ix > 0).then(|| c - 1),
+                            (iy + 1 < ny).then(|| c + nx),
+                            (iy > 0).then(|| c - nx),
+                            (kz + 1 < nk).then(|| c + plane),
+                            (kz > 0).then(|| c - plane),
+                        ];
+                        let mut flux = 0.0; // water volume per face area per second, into c
+                        for n in nbs.into_iter().flatten() {
+                            let mn = cmat[n] as usize;
+                            if mn == NO_WATER as usize {
                                 continue;
                             }
+                            let cn = &cont[mn];
                             let rj = cur[n];
-                            let same = std::ptr::eq(cm, cn);
                             flux += if cm.film && cn.film {
                                 0.0
                             } else if cm.film {
-                                let kf = harmonic(cn.dtheta * cn.d(rj), cm.dtheta * cn.d(rj));
-                                kf * (rj - ri).max(0.0) / h
+                                let dn = cn.d0 * ex[n];
+                                harmonic(cn.dtheta * dn, cm.dtheta * dn) * (rj - ri).max(0.0) / h
                             } else if cn.film {
-                                let kf = harmonic(cm.dtheta * cm.d(ri), cn.dtheta * cm.d(ri));
-                                -kf * (ri - rj).max(0.0) / h
+                                -harmonic(cm.dtheta * di, cn.dtheta * di) * (ri - rj).max(0.0) / h
                             } else if ri < WET_THRESHOLD && rj < WET_THRESHOLD {
                                 0.0
-                            } else if same {
-                                cm.dtheta * (cm.phi(rj) - cm.phi(ri)) / h
+                            } else if m == mn {
+                                cm.dtheta * (cm.phi_e(ex[n], rj) - phii) / h
                             } else {
-                                harmonic(cm.dtheta * cm.d(ri), cn.dtheta * cn.d(rj)) * (rj - ri) / h
+                                harmonic(cm.dtheta * di, cn.dtheta * cn.d0 * ex[n]) * (rj - ri) / h
                             };
                         }
                         if raining && landing[ix + nx * iy] == kz as u32 {
+                            // Rain flux boundary, ponded (θ_r = 1 at the face, half a cell
+                            // away) once the surface saturates; the rest runs off.
                             let offered = q * weight[ix + nx * iy] as f64;
                             let pond = if cm.film {
                                 (1.0 - ri).max(0.0) * cm.dtheta * h / dts
                             } else {
-                                (cm.dtheta * (cm.phi(1.0) - cm.phi(ri)) / (0.5 * h)).max(0.0)
+                                (cm.dtheta * (cm.phi(1.0) - phii) / (0.5 * h)).max(0.0)
                             };
                             let inflow = offered.min(pond);
                             flux += inflow;
-                            acc += inflow * dts * h * h * 1000.0;
-                            off += offered * dts * h * h * 1000.0;
+                            acc += inflow * dts * face_l;
+                            off += offered * dts * face_l;
                         }
                         let rn = ri + dts * flux / (h * cm.dtheta);
                         slab[ix + nx * iy] = rn;
@@ -1046,7 +1105,6 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         }
         counters.cell_updates += region.cells() as u64;
         counters.substeps += 1;
-        // Copy back the region.
         let (cur, next) = (&mut moisture.cur, &moisture.next);
         for kz in region.lo[2]..region.hi[2] {
             for iy in region.lo[1]..region.hi[1] {
@@ -1058,36 +1116,46 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         wet = new_wet;
         if let Some(nr) = CellBox::union(wet.map(|b| b.grow(1, dims)), rain_box) {
             region = nr;
-            load(region, &mut loaded, &mut moisture.cur, &mut d_max);
+            load(
+                region,
+                &mut loaded,
+                &mut moisture.cur,
+                &mut moisture.cell_mat,
+                &mut d_max,
+            );
         }
     }
-    // Write back to the f32 saturation, booking what was actually stored.
-    let mut stored_l = 0.0;
+    // Write back to the f32 saturation with error diffusion: the rounding residual of one
+    // cell goes into the next; what is left at the end stays in the carry.
+    let mut e = water.carry_l;
+    let mut intended_l = 0.0;
     if let Some(l) = loaded {
         let h3_l = h * h * h * 1000.0;
         for kz in l.lo[2]..l.hi[2] {
             for iy in l.lo[1]..l.hi[1] {
                 for ix in l.lo[0]..l.hi[0] {
                     let c = ix + nx * (iy + ny * kz);
-                    let Some(v) = voxel_at(c) else {
+                    let Some((v, m)) = porous_at(c) else {
                         continue;
                     };
-                    let cm = &cont[material[v] as usize];
-                    if !cm.porous {
-                        continue;
-                    }
+                    let cm = &cont[m];
                     let s0 = voxels.saturation[v];
-                    if moisture.cur[c] == cm.r_of(s0) {
+                    let r0 = cm.r_of(s0);
+                    if moisture.cur[c] == r0 {
                         continue;
                     }
-                    let s1 = cm.s_of(moisture.cur[c]);
-                    stored_l += (s1 as f64 - s0 as f64) * cm.theta_s * h3_l;
+                    let d_l = (moisture.cur[c] - r0) * cm.dtheta * h3_l;
+                    intended_l += d_l;
+                    let cap = cm.theta_s * h3_l;
+                    let want = d_l + e;
+                    let s1 = ((s0 as f64 + want / cap).clamp(0.0, 1.0)) as f32;
+                    e = want - (s1 as f64 - s0 as f64) * cap;
                     voxels.saturation[v] = s1;
                 }
             }
         }
     }
-    water.carry_l += accepted_l - stored_l;
+    water.carry_l = e + (accepted_l - intended_l);
     moisture.wet = wet;
     moisture.counters = counters;
 }
