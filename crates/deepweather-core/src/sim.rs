@@ -155,7 +155,17 @@ impl Simulation {
         path: &str,
         threads: usize,
     ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
-        let snap = crate::checkpoint::decode(&scene, bytes, path)?;
+        let mut snap = crate::checkpoint::decode(&scene, bytes, path)?;
+        let materials = scene.material_table();
+        // Parameters derived from the scene are not in the checkpoint: derive them again.
+        let derived = water::setup(&scene, &materials, &snap.state.lattice).map_err(|e| {
+            crate::checkpoint::CheckpointError::Decode {
+                path: path.to_string(),
+                message: e.to_string(),
+            }
+        })?;
+        snap.state.moisture.params = derived.params;
+        snap.state.moisture.tables = derived.tables;
         let threads = if threads > 0 {
             threads
         } else {
@@ -169,7 +179,7 @@ impl Simulation {
                 message: e.to_string(),
             })?;
         Ok(Simulation {
-            materials: scene.material_table(),
+            materials,
             scene,
             state: snap.state,
             layout: snap.layout,

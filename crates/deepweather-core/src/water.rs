@@ -157,9 +157,12 @@ pub struct WaterCounters {
 /// `next_particle`, which the digest includes through the particles' ids).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct MoistureState {
-    /// Per material code: the derived parameters (calibrate.rs).
+    /// Per material code: the derived parameters (calibrate.rs). Derived from the scene, not
+    /// checkpointed: rebuilt by [`setup`] on resume.
+    #[serde(skip)]
     pub params: Vec<MoistureParams>,
-    /// Per material code: absorption lookup table over s.
+    /// Per material code: absorption lookup table over s (derived, rebuilt on resume).
+    #[serde(skip)]
     pub tables: Vec<Vec<f32>>,
     /// Rain weight ∈ [0, 1] of each face column `ix + nx·iy`.
     pub weight: Vec<f32>,
