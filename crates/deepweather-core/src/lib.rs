@@ -24,6 +24,7 @@
 
 pub mod breakage;
 pub mod checkpoint;
+pub mod calibrate;
 pub mod climate;
 pub mod connectivity;
 pub mod cracks;
@@ -36,6 +37,7 @@ pub mod growth;
 pub mod lattice;
 pub mod material;
 pub mod mesh;
+pub mod particles;
 pub mod reactions;
 pub mod rng;
 pub mod scene;
@@ -43,6 +45,7 @@ pub mod sim;
 pub mod springs;
 pub mod state;
 pub mod stats;
+pub mod validate;
 pub mod voxel;
 pub mod water;
 
