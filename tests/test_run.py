@@ -25,7 +25,7 @@ def small_run(tmp_path_factory):
 def test_run_writes_documented_outputs(small_run):
     out, stdout = small_run
     assert (out / "scene.toml").exists()
-    assert sorted(p.name for p in (out / "frames").glob("*.glb")) == ["000000.glb", "000010.glb", "000020.glb"]
+    assert sorted(p.name for p in (out / "frames").glob("[0-9]*[0-9].glb")) == ["000000.glb", "000010.glb", "000020.glb"]
     rows = list(csv.DictReader(open(out / "stats.csv")))
     assert [int(r["step"]) for r in rows] == list(range(21))
     cols = rows[0].keys()

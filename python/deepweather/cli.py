@@ -1,4 +1,5 @@
-"""The ``deepweather`` command line: ``run``, ``info``, ``presets``.
+"""The ``deepweather`` command line: ``run``, ``info``, ``presets``, ``preview``, ``plot``,
+``render``, ``view``, ``blender build-extension``.
 
 Every command accepts a scene file or a preset name and repeatable ``--set KEY=VALUE``
 overrides. Bad input prints one line naming the problem and exits with status 2.
@@ -67,12 +68,23 @@ def run(
     set_: Optional[List[str]] = SetOpt,
     digest: bool = typer.Option(False, "--digest", help="Print the final state digest as the last line."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    smooth: bool = typer.Option(True, "--smooth/--no-smooth", help="Write frames/NNNNNN.smooth.glb (marching cubes + smoothing)."),
+    smooth_iterations: int = typer.Option(10, "--smooth-iterations", min=0, help="Taubin smoothing iterations of the smooth mesh."),
+    decimate: Optional[float] = typer.Option(None, "--decimate", min=0.0, max=1.0, help="Keep this fraction of the smooth mesh's faces (quadric decimation)."),
+    fields: bool = typer.Option(True, "--fields/--no-fields", help="Write fields/NNNNNN.vti (saturation, material, displacement, damage)."),
 ):
-    """Simulate a scene into an output folder (frames, stats.csv, summary.json)."""
-    from deepweather.run import run as run_scene
+    """Simulate a scene into an output folder (frames, fields, stats.csv, summary.json)."""
+    from deepweather.run import SnapshotOutputs, run as run_scene
 
     s = load_scene(scene, set_)
-    summary = run_scene(s, out, steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console)
+    outputs = SnapshotOutputs(smooth=smooth, fields=fields)
+    if smooth:
+        from deepweather.meshes import MeshOptions
+
+        outputs.mesh = MeshOptions(smooth_iterations=smooth_iterations, decimate=decimate if decimate and decimate < 1 else None)
+    summary = run_scene(s, out, steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console, outputs=outputs)
+    for what, why in summary.get("outputs_skipped", {}).items():
+        err_console.print(f"[yellow]note:[/] {what} outputs skipped: {why}", highlight=False)
     f = summary["final"]
     out_console.print(
         f"{summary['steps']} steps ({summary['simulated_time_h']:.2f} h simulated) in {summary['wall_s']:.1f} s; "
@@ -158,6 +170,114 @@ def preview(
     png = out or glb.with_suffix(".png")
     render_glb(glb, png, size=(w, h))
     out_console.print(f"wrote {png}", highlight=False)
+
+
+@app.command()
+@handles_errors
+def plot(
+    run_dir: Path = typer.Argument(..., metavar="DIR", help="A run folder."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the PNGs (default DIR/plots)."),
+    section: Optional[List[str]] = typer.Option(None, "--section", metavar="AXIS=M", help="A cross-section plane in metres, patch axes: x=0.45, y=0.3 or z=0.02 (repeatable; default x and y through the middle)."),
+    frame: str = typer.Option("last", "--frame", help="Snapshot for the cross-sections: a step number, last or all."),
+):
+    """PNGs of the stats over time and cross-sections by material, saturation and displacement."""
+    from deepweather.plot import parse_plane, plot_run
+
+    if not (run_dir / "stats.csv").exists():
+        fail(f"{run_dir}: not a run folder (no stats.csv)")
+    try:
+        for spec in section or []:
+            parse_plane(spec)
+        res = plot_run(run_dir, out, section or None, frame)
+    except (ValueError, FileNotFoundError) as e:
+        fail(str(e))
+    for p in res.written:
+        out_console.print(f"wrote {p}", highlight=False)
+    for s in res.skipped:
+        err_console.print(f"[yellow]skipped:[/] {s}", highlight=False)
+
+
+def parse_size(size: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in size.lower().split("x"))
+        assert 16 <= w <= 8192 and 16 <= h <= 8192
+    except (ValueError, AssertionError):
+        fail(f"--size {size}: expected WxH with each 16–8192, e.g. 1024x768")
+    return w, h
+
+
+@app.command()
+@handles_errors
+def render(
+    run_dir: Path = typer.Argument(..., metavar="DIR", help="A run folder."),
+    frame: str = typer.Option("last", "--frame", help="A step number, last or all."),
+    samples: int = typer.Option(32, "--samples", min=1, max=4096, help="Cycles samples per pixel."),
+    size: str = typer.Option("960x720", "--size", help="WxH pixels."),
+    sequence: bool = typer.Option(False, "--sequence", help="Also a contact sheet of snapshots over time (paper Fig. 2)."),
+    voxels: bool = typer.Option(False, "--voxels", help="Render the voxel meshes, not the smoothed ones."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the PNGs (default DIR/renders)."),
+):
+    """Blender Cycles renders of snapshots (needs deepweather[blender])."""
+    from deepweather import render as r
+
+    wh = parse_size(size)
+    if not (run_dir / "frames").is_dir():
+        fail(f"{run_dir}: not a run folder (no frames/)")
+    if not r.have_bpy():
+        fail(r.INSTALL_HINT)
+    from rich.progress import Progress
+
+    with Progress(console=err_console, transient=True) as bar:
+        task = bar.add_task("rendering", total=None)
+        try:
+            written = r.render_run(run_dir, frame, samples, wh, sequence, out, voxels,
+                                   progress=lambda i, n: bar.update(task, completed=i, total=n))
+        except (ValueError, FileNotFoundError) as e:
+            fail(str(e))
+    for p in written:
+        out_console.print(f"wrote {p}", highlight=False)
+
+
+@app.command()
+@handles_errors
+def view(
+    run_dir: Path = typer.Argument(..., metavar="DIR", help="A run folder."),
+    port: int = typer.Option(8080, "--port", min=1, max=65535, help="Port on 127.0.0.1."),
+    voxels: bool = typer.Option(False, "--voxels", help="Show the voxel meshes, not the smoothed ones."),
+):
+    """A browser viewer (viser) with a time slider over the snapshots."""
+    from deepweather import viewer
+
+    if not (run_dir / "frames").is_dir():
+        fail(f"{run_dir}: not a run folder (no frames/)")
+    if not viewer.have_viser():
+        fail(viewer.INSTALL_HINT)
+    try:
+        v = viewer.Viewer(run_dir, port=port, prefer_smooth=not voxels)
+    except (ValueError, FileNotFoundError, OSError) as e:
+        fail(str(e))
+    out_console.print(f"viewer on http://127.0.0.1:{v.port} — Ctrl-C stops it", highlight=False)
+    v.serve_forever()
+
+
+blender_app = typer.Typer(no_args_is_help=True, help="The Blender add-on.")
+app.add_typer(blender_app, name="blender")
+
+
+@blender_app.command("build-extension")
+@handles_errors
+def blender_build_extension(
+    out: Path = typer.Option(Path("dist"), "--out", "-o", help="Folder for the extension zip."),
+    wheel: Optional[List[Path]] = typer.Option(None, "--wheel", help="Wheels to bundle (default: build deepweather's for this platform)."),
+):
+    """Write a Blender 4.2+ extension zip (manifest, add-on, bundled wheels)."""
+    from deepweather.blender import build
+
+    try:
+        z = build.build_extension(out, wheels=wheel or None, console=err_console)
+    except (ValueError, FileNotFoundError, OSError, RuntimeError) as e:
+        fail(str(e))
+    out_console.print(f"wrote {z}", highlight=False)
 
 
 @app.command()

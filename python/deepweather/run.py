@@ -4,6 +4,8 @@ Layout of ``DIR``:
 
 - ``scene.toml`` — the fully resolved scene (every default written out);
 - ``frames/NNNNNN.glb`` — the voxel surface mesh at each snapshot (Y-up, exterior +Z);
+- ``frames/NNNNNN.smooth.glb`` — the smoothed mesh at each snapshot (``meshes.py``);
+- ``fields/NNNNNN.vti`` — saturation, material, displacement, damage per cell (``fields.py``);
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``summary.json`` — totals and timings of the run.
 """
@@ -14,6 +16,7 @@ import csv
 import json
 import platform
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rich.console import Console
@@ -28,12 +31,46 @@ def frame_path(out: Path, step: int, suffix: str = ".glb") -> Path:
     return out / "frames" / f"{step:06d}{suffix}"
 
 
-def write_snapshot(sim: Simulation, out: Path) -> list[str]:
+@dataclass
+class SnapshotOutputs:
+    """Which outputs a snapshot writes besides the voxel GLB; ``skipped`` collects the ones
+    left out for a missing optional package (reported once in summary.json)."""
+
+    smooth: bool = True
+    mesh: "object | None" = None  # meshes.MeshOptions; None = its defaults
+    fields: bool = True
+    skipped: dict = field(default_factory=dict)
+
+
+def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None = None) -> list[str]:
     """Writes the outputs of one snapshot; returns the paths written (relative to ``out``)."""
+    outputs = outputs or SnapshotOutputs()
     written = []
     p = frame_path(out, sim.step_index)
     sim.export_glb(p)
     written.append(str(p.relative_to(out)))
+    if outputs.smooth:
+        from deepweather import meshes
+
+        missing = meshes.missing_dependencies()
+        if missing:
+            outputs.skipped["smooth"] = f"needs {', '.join(missing)}: pip install 'deepweather[outputs]'"
+        else:
+            q = frame_path(out, sim.step_index, ".smooth.glb")
+            meshes.export_smooth_glb(sim, q, outputs.mesh or meshes.MeshOptions())
+            written.append(str(q.relative_to(out)))
+    if outputs.fields:
+        import importlib.util
+
+        if importlib.util.find_spec("vtk") is None:
+            outputs.skipped["fields"] = "needs vtk: pip install 'deepweather[outputs]'"
+        else:
+            from deepweather.fields import write_vti
+
+            q = out / "fields" / f"{sim.step_index:06d}.vti"
+            q.parent.mkdir(exist_ok=True)
+            write_vti(sim, q)
+            written.append(str(q.relative_to(out)))
     return written
 
 
@@ -45,6 +82,7 @@ def run(
     threads: int | None = None,
     progress: bool = True,
     console: Console | None = None,
+    outputs: SnapshotOutputs | None = None,
 ) -> dict:
     """Simulates ``scene`` for ``steps`` (default: the scene's) into ``out``; returns the summary."""
     console = console or Console(stderr=True)
@@ -58,7 +96,8 @@ def run(
         + scene.to_toml()
     )
     every = max(1, scene.snapshot_every)
-    frames = write_snapshot(sim, out)
+    outputs = outputs or SnapshotOutputs()
+    frames = write_snapshot(sim, out, outputs)
     step_ms = []
     with open(out / "stats.csv", "w", newline="") as f:
         row = sim.stats()
@@ -85,7 +124,7 @@ def run(
                 step_ms.append((time.perf_counter() - t0) * 1000.0)
                 writer.writerow(_fmt(sim.stats().values()))
                 if sim.step_index % every == 0 or i + 1 == steps:
-                    frames += write_snapshot(sim, out)
+                    frames += write_snapshot(sim, out, outputs)
                 now = time.perf_counter()
                 if now - t_last > 0.2 or i + 1 == steps:
                     rate = (i + 1) / max(now - t_start, 1e-9)
@@ -115,6 +154,7 @@ def run(
         "stage_s": sim.stage_seconds(),
         "final": final,
         "frames": frames,
+        "outputs_skipped": outputs.skipped,
         "digest": sim.digest(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
@@ -132,4 +172,4 @@ def _fmt(values) -> list[str]:
     return out
 
 
-__all__ = ["run", "write_snapshot", "frame_path", "STAGES"]
+__all__ = ["run", "write_snapshot", "frame_path", "SnapshotOutputs", "STAGES"]

@@ -127,6 +127,11 @@ class Simulation:
         """(N, 3) home lattice cell (ix, iy, kz) per voxel."""
         return self._core.cells
 
+    @property
+    def spring_masks(self) -> np.ndarray:
+        """Intact-spring bits per voxel (uint32): bit k for the neighbour at lattice offset k."""
+        return self._core.spring_masks
+
     def stats(self) -> dict[str, float]:
         """The current ``stats.csv`` row as a dict (column → value)."""
         return dict(self._core.stats_row())

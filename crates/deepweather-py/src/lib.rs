@@ -16,6 +16,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene::presets, m)?)?;
     m.add_function(wrap_pyfunction!(scene::material_names, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::stage_names, m)?)?;
+    m.add_function(wrap_pyfunction!(simulation::material_looks, m)?)?;
+    m.add_function(wrap_pyfunction!(simulation::neighbour_offsets, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -263,3 +263,21 @@ impl PySimulation {
 pub fn stage_names() -> Vec<&'static str> {
     STAGES.to_vec()
 }
+
+/// (name, linear RGB base colour, metalness, roughness) of every material, as in the GLB files.
+#[pyfunction]
+pub fn material_looks() -> Vec<(&'static str, [f32; 3], f32, f32)> {
+    deepweather_core::MaterialId::ALL
+        .iter()
+        .map(|&m| {
+            let (rgb, metal, rough) = deepweather_core::mesh::material_look(m);
+            (m.name(), rgb, metal, rough)
+        })
+        .collect()
+}
+
+/// The 18 lattice neighbour offsets (dx, dy, dz) in spring-bit order (`spring_masks` bit k).
+#[pyfunction]
+pub fn neighbour_offsets() -> Vec<[i32; 3]> {
+    deepweather_core::lattice::OFFSETS.to_vec()
+}

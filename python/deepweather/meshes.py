@@ -1,0 +1,169 @@
+"""Smoothed meshes of a snapshot (paper Fig. 11): per material, marching cubes over the
+voxels' occupancy, vertices moved by the voxels' displacement, then Taubin smoothing and an
+optional quadric decimation. Written as ``DIR/frames/NNNNNN.smooth.glb``.
+
+Axes as every deepweather file (``mesh.rs``): glTF Y-up, metres, exterior face at z = 0 facing
++Z (patch depth z maps to glTF −z). Each material's occupancy is padded by one empty cell
+before marching cubes (Lewiner's variant, topologically consistent), so every material's mesh
+is closed — watertight — before decimation.
+
+No physics here: occupancy and displacements come from the bindings as numpy arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from deepweather.simulation import MATERIALS
+
+SKIPPED_MATERIALS = ("space",)
+"""Materials that are not solid and get no mesh (cavities and pores)."""
+
+
+@dataclass(frozen=True)
+class MeshOptions:
+    """How the smoothed mesh is made."""
+
+    smooth_iterations: int = 10
+    """Taubin smoothing iterations (0 = the raw marching-cubes surface)."""
+    decimate: float | None = None
+    """Fraction of faces to keep (0–1) by quadric decimation; ``None`` keeps all."""
+    step: int = 1
+    """Marching-cubes step in cells (2 = a coarser surface with ~¼ of the faces)."""
+
+    def __post_init__(self):
+        if self.smooth_iterations < 0:
+            raise ValueError(f"smooth_iterations = {self.smooth_iterations}: must be ≥ 0")
+        if self.decimate is not None and not 0.0 < self.decimate <= 1.0:
+            raise ValueError(f"decimate = {self.decimate}: must be in (0, 1]")
+        if self.step < 1:
+            raise ValueError(f"step = {self.step}: must be ≥ 1")
+
+
+@dataclass
+class VoxelGrid:
+    """The wall's voxels splatted onto the lattice: material code per cell (−1 = empty) and
+    displacement from the home cell centre, m (patch axes), for the voxels still in the wall."""
+
+    h: float
+    margin: int
+    material: np.ndarray  # (nx, ny, nk) int16
+    displacement: np.ndarray  # (nx, ny, nk, 3) float32
+    saturation: np.ndarray  # (nx, ny, nk) float32
+
+    def centre(self, index: np.ndarray) -> np.ndarray:
+        """Patch coordinates (m) of (fractional) cell indices (…, 3) = (ix, iy, kz)."""
+        c = (np.asarray(index, np.float64) + 0.5) * self.h
+        c[..., 2] -= self.margin * self.h
+        return c
+
+
+def voxel_grid(sim) -> VoxelGrid:
+    """Splats the voxels of ``sim`` that are still in the wall onto its lattice."""
+    nx, ny, nz, margin = sim.lattice_dims
+    h = sim.scene.h
+    shape = (nx, ny, nz + margin)
+    cells = sim.cells.astype(np.int64)
+    keep = ~sim.fallen
+    cells = cells[keep]
+    material = np.full(shape, -1, np.int16)
+    displacement = np.zeros(shape + (3,), np.float32)
+    saturation = np.zeros(shape, np.float32)
+    grid = VoxelGrid(h, margin, material, displacement, saturation)
+    if len(cells):
+        ix, iy, kz = cells.T
+        material[ix, iy, kz] = sim.materials[keep]
+        displacement[ix, iy, kz] = sim.positions[keep] - grid.centre(cells).astype(np.float32)
+        saturation[ix, iy, kz] = sim.saturation[keep]
+    return grid
+
+
+def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict[str, "trimesh.Trimesh"]:  # noqa: F821
+    """One smoothed surface per material present, glTF axes, m."""
+    import trimesh
+    from scipy import ndimage
+    from skimage import measure
+
+    meshes = {}
+    for code in np.unique(grid.material):
+        if code < 0 or MATERIALS[code] in SKIPPED_MATERIALS:
+            continue
+        occ = grid.material == code
+        lo = np.maximum(np.argwhere(occ).min(0) - 1, 0)
+        hi = np.argwhere(occ).max(0) + 2
+        sub = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        vol = np.pad(sub, 1).astype(np.float32)  # one empty cell all round: closed surfaces
+        if min(vol.shape) < 2:
+            continue
+        verts, faces, _, _ = measure.marching_cubes(vol, level=0.5, step_size=options.step, allow_degenerate=False, method="lewiner")
+        if len(faces) == 0:
+            continue
+        # Vertex displacement: the mean displacement of the occupied cells around each
+        # vertex (trilinear, weighted by occupancy); on a binary grid at level ½ each vertex
+        # sits midway between one occupied and one empty cell and gets that cell's value.
+        disp = np.pad(grid.displacement[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], ((1, 1), (1, 1), (1, 1), (0, 0)))
+        coords = verts.T
+        w = ndimage.map_coordinates(vol, coords, order=1, mode="nearest")
+        d = np.stack([ndimage.map_coordinates(disp[..., k] * vol, coords, order=1, mode="nearest") for k in range(3)], 1)
+        d /= np.maximum(w, 1e-6)[:, None]
+        p = grid.centre(verts + lo - 1) + d
+        p[:, 2] = -p[:, 2]  # patch → glTF axes
+        mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
+        if mesh.volume < 0:  # the z flip mirrored it: faces point inwards
+            mesh.invert()
+        if options.smooth_iterations:
+            trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=options.smooth_iterations)
+        if options.decimate is not None and options.decimate < 1.0:
+            mesh = decimate(mesh, options.decimate)
+        meshes[MATERIALS[code]] = mesh
+    return meshes
+
+
+def decimate(mesh, keep: float):
+    """``mesh`` with about ``keep`` of its faces (quadric decimation, fast-simplification)."""
+    try:
+        import fast_simplification  # noqa: F401
+    except ImportError as e:
+        raise ImportError("decimation needs fast-simplification: pip install 'deepweather[outputs]'") from e
+    return mesh.simplify_quadric_decimation(percent=1.0 - keep)
+
+
+def write_glb(meshes: dict, path: str | Path) -> Path:
+    """Writes ``meshes`` (material name → Trimesh) as one GLB, one node and PBR material per
+    material, with the colours of the voxel GLB (``_core.material_looks``)."""
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    from deepweather import _core
+
+    looks = {name: (rgb, metal, rough) for name, rgb, metal, rough in _core.material_looks()}
+    scene = trimesh.Scene()
+    for name, mesh in meshes.items():
+        rgb, metal, rough = looks.get(name, ([0.7, 0.7, 0.7], 0.0, 0.8))
+        m = mesh.copy()
+        m.visual = trimesh.visual.TextureVisuals(
+            material=PBRMaterial(name=name, baseColorFactor=[*rgb, 1.0], metallicFactor=metal, roughnessFactor=rough)
+        )
+        scene.add_geometry(m, node_name=name, geom_name=name)
+    path = Path(path)
+    path.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+def export_smooth_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path:
+    """The smoothed mesh of ``sim``'s current state as a GLB file."""
+    return write_glb(smooth_meshes(voxel_grid(sim), options), path)
+
+
+def missing_dependencies() -> list[str]:
+    """The packages of the ``outputs`` extra that smoothed meshes need and are missing."""
+    missing = []
+    for mod, pkg in (("trimesh", "trimesh"), ("skimage", "scikit-image"), ("scipy", "scipy")):
+        try:
+            __import__(mod)
+        except ImportError:
+            missing.append(pkg)
+    return missing
