@@ -32,21 +32,22 @@ ARRAYS = ("material", "saturation", "displacement", "displacement_magnitude", "d
 def damage(sim, grid: VoxelGrid) -> np.ndarray:
     """Broken-spring fraction per cell (float32 grid): of the 18 lattice neighbours of each
     voxel in the wall that are some voxel's home, the share whose spring bit is cleared."""
-    nx, ny, nk = grid.material.shape
-    out = np.zeros(grid.material.shape, np.float32)
-    keep = ~sim.fallen
+    shape = grid.material.shape
+    out = np.zeros(shape, np.float32)
     cells = sim.cells.astype(np.int64)
-    homed = np.zeros(grid.material.shape, bool)
-    homed[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    # A padded flat grid: every neighbour index is in range, the border is never homed.
+    px, py, pz = shape[0] + 2, shape[1] + 2, shape[2] + 2
+    flat = lambda c: (c[:, 0] + 1) * py * pz + (c[:, 1] + 1) * pz + (c[:, 2] + 1)  # noqa: E731
+    homed = np.zeros(px * py * pz, bool)
+    homed[flat(cells)] = True
+    keep = ~sim.fallen
     c = cells[keep]
+    idx = flat(c)
     masks = sim.spring_masks[keep]
-    possible = np.zeros(len(c), np.int32)
-    broken = np.zeros(len(c), np.int32)
-    for k, off in enumerate(_core.neighbour_offsets()):
-        n = c + np.asarray(off, np.int64)
-        inside = np.all((n >= 0) & (n < (nx, ny, nk)), axis=1)
-        has = np.zeros(len(c), bool)
-        has[inside] = homed[n[inside, 0], n[inside, 1], n[inside, 2]]
+    possible = np.zeros(len(c), np.uint8)
+    broken = np.zeros(len(c), np.uint8)
+    for k, (dx, dy, dz) in enumerate(_core.neighbour_offsets()):
+        has = homed[idx + (dx * py * pz + dy * pz + dz)]
         possible += has
         broken += has & ((masks >> np.uint32(k)) & 1 == 0)
     out[c[:, 0], c[:, 1], c[:, 2]] = broken / np.maximum(possible, 1)

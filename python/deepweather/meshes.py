@@ -112,8 +112,9 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
         p = grid.centre(verts + lo - 1) + d
         p[:, 2] = -p[:, 2]  # patch → glTF axes
         mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
-        if mesh.volume < 0:  # the z flip mirrored it: faces point inwards
-            mesh.invert()
+        tri = p[faces]
+        if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:
+            mesh.invert()  # the z flip mirrored it: faces pointed inwards
         if options.smooth_iterations:
             trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=options.smooth_iterations)
         if options.decimate is not None and options.decimate < 1.0:

@@ -56,7 +56,8 @@ def plot_stats(run_dir: Path, png: Path) -> tuple[Path, list[str]]:
 
     stats = read_stats(run_dir / "stats.csv")
     h = run_h(run_dir)
-    t_h = stats["time_s"] / 3600.0
+    unit, per = time_unit(float(stats["time_s"][-1]))
+    t = stats["time_s"] / per
     skipped = []
     panels = []
     for title, ylabel, cols in STATS_PANELS:
@@ -75,22 +76,36 @@ def plot_stats(run_dir: Path, png: Path) -> tuple[Path, list[str]]:
     nrow = (n + ncol - 1) // ncol
     fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.0 * nrow), squeeze=False, constrained_layout=True)
     for ax, (title, ylabel, cols) in zip(axes.ravel(), panels):
+        top = 0.0
         for col, label, scale in cols:
             y = stats[col] * (h**3 * 1000.0 if scale is None else scale)
-            ax.plot(t_h, y, label=label, lw=1.6)
+            ax.plot(t, y, label=label, lw=1.6)
+            top = max(top, float(np.nanmax(y))) if len(y) else top
+        ax.set_ylim(0.0, top * 1.08 if top > 0 else 1.0)  # every plotted quantity is ≥ 0
         ax.set_title(title)
-        ax.set_xlabel("time, h")
+        ax.set_xlabel(f"time, {unit}")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
         ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
-    fig.suptitle(f"{run_dir.name}: {len(t_h) - 1} steps, {t_h[-1]:.2f} h simulated")
+    fig.suptitle(f"{run_dir.name}: {len(t) - 1} steps, {t[-1]:.3g} {unit} simulated")
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return png, skipped
+
+
+def time_unit(t_s: float) -> tuple[str, float]:
+    """A readable unit for times up to ``t_s``: (name, seconds per unit)."""
+    if t_s < 120:
+        return "s", 1.0
+    if t_s < 2 * 3600:
+        return "min", 60.0
+    if t_s < 3 * 86400:
+        return "h", 3600.0
+    return "days", 86400.0
 
 
 def parse_plane(spec: str) -> tuple[int, float]:
@@ -124,6 +139,11 @@ def section_slices(fields, k: int, value: float):
     return out, hv, ext, coords[i]
 
 
+EMPTY_COLOUR = (0.86, 0.87, 0.89)
+SECTION_COLOURS = {"space": [0.55, 0.62, 0.75]}
+"""Section colours that differ from the glTF looks (space, black there, reads as a hole)."""
+
+
 def plot_section(fields, spec: str, png: Path, looks: dict) -> Path:
     """Three panels at one plane: material, saturation, displacement magnitude."""
     import matplotlib
@@ -139,18 +159,25 @@ def plot_section(fields, spec: str, png: Path, looks: dict) -> Path:
     empty = mat < 0
     names = fields.material_names
     present = [c for c in np.unique(mat) if c >= 0]
-    colours = np.array([_srgb(looks.get(n, ([0.7, 0.7, 0.7],))[0]) for n in names] + [[1.0, 1.0, 1.0]])
+    colours = np.array([SECTION_COLOURS.get(n) or _srgb(looks.get(n, ([0.7, 0.7, 0.7],))[0]) for n in names] + [list(EMPTY_COLOUR)])
     idx = np.where(empty, len(names), mat)
-    axis_name = {0: "x (across), m", 1: "y (up), m", 2: "z (depth from the exterior face), m"}
+    axis_name = {0: "x (across), m", 1: "y (up), m", 2: "z (depth), m"}
     aspect = (ext[1] - ext[0]) / max(ext[3] - ext[2], 1e-9)
-    w = 3 * min(max(3.4 * aspect, 2.4), 7.0) + 1.5
-    fig, axes = plt.subplots(1, 3, figsize=(w, 4.4), constrained_layout=True)
+    if aspect <= 2.0:  # side by side
+        panel_h = 4.6
+        panel_w = min(max(panel_h * aspect, 1.5), 6.0)
+        fig, axes = plt.subplots(1, 3, figsize=(3 * (panel_w + 1.3) + 0.3, panel_h + 1.6), constrained_layout=True)
+    else:  # a wide, flat section: one above the other
+        panel_w = 8.0
+        panel_h = max(panel_w / aspect, 1.0)
+        fig, axes = plt.subplots(3, 1, figsize=(panel_w + 2.0, 3 * (panel_h + 0.9) + 1.2), constrained_layout=True)
     extent = ext if hv[1] != 2 else [ext[0], ext[1], ext[3], ext[2]]  # depth grows downwards
     origin = "lower" if hv[1] != 2 else "upper"
     ax = axes[0]
     ax.imshow(colours[idx], origin=origin, extent=extent, interpolation="nearest")
-    ax.legend(handles=[Patch(facecolor=colours[c], edgecolor="0.3", label=names[c].replace("_", " ")) for c in present],
-              loc="upper left", bbox_to_anchor=(0, -0.14), ncol=3, fontsize=7, frameon=False)
+    handles = [Patch(facecolor=colours[c], edgecolor="0.3", label=names[c].replace("_", " ")) for c in present]
+    handles.append(Patch(facecolor=EMPTY_COLOUR, edgecolor="0.3", label="air / empty"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
     ax.set_title("material")
     sat = np.ma.masked_where(empty, slices["saturation"])
     im = axes[1].imshow(sat, origin=origin, extent=extent, cmap="Blues", vmin=0.0, vmax=1.0, interpolation="nearest")
@@ -158,14 +185,15 @@ def plot_section(fields, spec: str, png: Path, looks: dict) -> Path:
     axes[1].set_title("saturation")
     disp = np.ma.masked_where(empty, slices["displacement_magnitude"] * 1000.0)
     vmax = max(float(disp.max()) if disp.count() else 0.0, 1e-3)
-    im = axes[2].imshow(disp, origin=origin, extent=extent, cmap="magma", vmin=0.0, vmax=vmax, interpolation="nearest")
+    im = axes[2].imshow(disp, origin=origin, extent=extent, cmap="magma_r", vmin=0.0, vmax=vmax, interpolation="nearest")
     fig.colorbar(im, ax=axes[2], label="displacement, mm", shrink=0.8)
     axes[2].set_title("displacement")
     for ax in axes:
         ax.set_xlabel(axis_name[hv[0]])
         ax.set_ylabel(axis_name[hv[1]])
-        ax.set_facecolor("white")
-    fig.suptitle(f"section {'xyz'[k]} = {at:.3f} m, step {fields.step} ({fields.time_s / 3600:.2f} h)")
+        ax.set_facecolor(EMPTY_COLOUR)
+    unit, per = time_unit(fields.time_s)
+    fig.suptitle(f"section {'xyz'[k]} = {at:.3f} m, step {fields.step} (t = {fields.time_s / per:.3g} {unit})")
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)
