@@ -215,6 +215,7 @@ def render(
     size: str = typer.Option("960x720", "--size", help="WxH pixels."),
     sequence: bool = typer.Option(False, "--sequence", help="Also a contact sheet of snapshots over time (paper Fig. 2)."),
     voxels: bool = typer.Option(False, "--voxels", help="Render the voxel meshes, not the smoothed ones."),
+    hide: Optional[List[str]] = typer.Option(None, "--hide", metavar="MATERIAL", help="Leave a voxel type out, e.g. lime_plaster (repeatable): a cutaway."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the PNGs (default DIR/renders)."),
 ):
     """Blender Cycles renders of snapshots (needs deepweather[blender])."""
@@ -223,6 +224,11 @@ def render(
     wh = parse_size(size)
     if not (run_dir / "frames").is_dir():
         fail(f"{run_dir}: not a run folder (no frames/)")
+    from deepweather.simulation import MATERIALS
+
+    for m in hide or []:
+        if m not in MATERIALS:
+            fail(f"--hide {m}: unknown material; known: {', '.join(MATERIALS)}")
     if not r.have_bpy():
         fail(r.INSTALL_HINT)
     from rich.progress import Progress
@@ -231,7 +237,7 @@ def render(
         task = bar.add_task("rendering", total=None)
         try:
             written = r.render_run(run_dir, frame, samples, wh, sequence, out, voxels,
-                                   progress=lambda i, n: bar.update(task, completed=i, total=n))
+                                   progress=lambda i, n: bar.update(task, completed=i, total=n), hide=tuple(hide or ()))
         except (ValueError, FileNotFoundError) as e:
             fail(str(e))
     for p in written:

@@ -144,7 +144,7 @@ def bounds(objs) -> tuple[list[float], list[float]]:
     return lo, hi
 
 
-def place_camera_and_sun(bpy, lo, hi, size, yaw_deg=24.0, pitch_deg=14.0, sun_elevation_deg=16.0, sun_azimuth_deg=-55.0):
+def place_camera_and_sun(bpy, lo, hi, size, yaw_deg=24.0, pitch_deg=14.0, sun_elevation_deg=22.0, sun_azimuth_deg=-40.0):
     """A perspective camera facing the wall's exterior (−Y) from ``yaw``/``pitch`` off the
     normal, framing the bounds; a sun ``sun_elevation`` above the wall plane, from the side."""
     from mathutils import Vector
@@ -167,20 +167,22 @@ def place_camera_and_sun(bpy, lo, hi, size, yaw_deg=24.0, pitch_deg=14.0, sun_el
     scene.camera = cam
     cam_data.clip_end = 100.0
     sun_data = bpy.data.lights.new("dw_sun", type="SUN")
-    sun_data.energy = 4.0
+    sun_data.energy = 5.0
     sun_data.angle = math.radians(1.0)
     sun = bpy.data.objects.new("dw_sun", sun_data)
     scene.collection.objects.link(sun)
-    el, az = math.radians(sun_elevation_deg), math.radians(sun_azimuth_deg)
-    # Direction towards the sun: out of the wall (−Y) tilted up and to the side.
-    to_sun = Vector((math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), 0.0))
-    to_sun = (to_sun * math.cos(el) + Vector((0, 0, 1)) * math.sin(el)).normalized()
+    # Towards the sun: mostly along the wall face (grazing, ``sun_elevation`` off the face),
+    # from above and to the left (``sun_azimuth`` from the vertical, in the face's plane).
+    g, a = math.radians(sun_elevation_deg), math.radians(sun_azimuth_deg)
+    along = Vector((math.sin(a), 0.0, math.cos(a)))
+    to_sun = (along * math.cos(g) + Vector((0.0, -1.0, 0.0)) * math.sin(g)).normalized()
     sun.rotation_euler = (-to_sun).to_track_quat("-Z", "Y").to_euler()
     return cam, sun
 
 
-def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720)) -> Path:
-    """Renders one snapshot mesh to ``png`` with Cycles on the CPU."""
+def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720), hide=()) -> Path:
+    """Renders one snapshot mesh to ``png`` with Cycles on the CPU, leaving out the voxel
+    types in ``hide`` (a cutaway)."""
     import bpy
 
     from deepweather import _core
@@ -188,6 +190,9 @@ def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720)) -> Pa
     looks = {name: (rgb, metal, rough) for name, rgb, metal, rough in _core.material_looks()}
     setup_scene(bpy, samples, size)
     objs = import_glb(bpy, glb, looks)
+    for o in [o for o in objs if _voxel_type(o) in set(hide)]:
+        bpy.data.objects.remove(o)
+        objs.remove(o)
     if not objs:
         raise ValueError(f"{glb}: no meshes to render")
     for o in objs:
@@ -199,8 +204,31 @@ def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720)) -> Pa
     png = Path(png).resolve()
     png.parent.mkdir(parents=True, exist_ok=True)
     bpy.context.scene.render.filepath = str(png)
-    bpy.ops.render.render(write_still=True)
+    with _quiet_stdout():
+        bpy.ops.render.render(write_still=True)
     return png
+
+
+class _quiet_stdout:
+    """Silences Blender's render log (it writes to file descriptor 1, not sys.stdout)."""
+
+    def __enter__(self):
+        import os
+        import sys
+
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        self._null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(self._null, 1)
+        return self
+
+    def __exit__(self, *exc):
+        import os
+
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+        os.close(self._null)
+        return False
 
 
 def contact_sheet(pngs: list[Path], labels: list[str], out: Path, columns: int | None = None) -> Path:
@@ -240,7 +268,7 @@ def snapshot_times(run_dir: Path) -> dict[int, float]:
 
 
 def render_run(run_dir: str | Path, frame: str = "last", samples: int = 32, size=(960, 720), sequence: bool = False,
-               out: str | Path | None = None, voxels: bool = False, progress=None) -> list[Path]:
+               out: str | Path | None = None, voxels: bool = False, progress=None, hide=()) -> list[Path]:
     """Renders the chosen snapshots of a run folder into ``DIR/renders/NNNNNN.png`` (or
     ``out``); with ``sequence``, also ``sequence.png``, a contact sheet over time (all
     snapshots, or up to 6 evenly spaced ones when ``frame`` is ``last``)."""
@@ -255,12 +283,15 @@ def render_run(run_dir: str | Path, frame: str = "last", samples: int = 32, size
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for i, glb in enumerate(chosen):
-        png = render_frame(glb, out / f"{step_of(glb):06d}.png", samples=samples, size=size)
+        png = render_frame(glb, out / f"{step_of(glb):06d}.png", samples=samples, size=size, hide=hide)
         written.append(png)
         if progress:
             progress(i + 1, len(chosen))
     if sequence:
         times = snapshot_times(run_dir)
-        labels = [f"step {step_of(g)}, t = {times.get(step_of(g), 0.0) / 3600:.2f} h" for g in chosen]
+        from deepweather.plot import time_unit
+
+        unit, per = time_unit(max(times.values(), default=0.0))
+        labels = [f"step {step_of(g)}, t = {times.get(step_of(g), 0.0) / per:.3g} {unit}" for g in chosen]
         written.append(contact_sheet(written[: len(chosen)], labels, out / "sequence.png"))
     return written

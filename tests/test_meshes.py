@@ -1,0 +1,111 @@
+"""Smoothed meshes (paper Fig. 11): closed per material, where the voxels are, moved by the
+voxels' displacement, fewer faces when decimated."""
+
+import numpy as np
+import pytest
+import trimesh
+
+import deepweather as dw
+from deepweather import meshes
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return dw.Simulation(dw.presets.load("small-wall"))
+
+
+@pytest.fixture(scope="module")
+def grid(sim):
+    return meshes.voxel_grid(sim)
+
+
+def test_every_solid_material_gets_a_watertight_mesh(sim, grid):
+    ms = meshes.smooth_meshes(grid)
+    solid = {m for m, n in sim.voxel_counts().items() if n and m != "space"}
+    assert set(ms) == solid
+    for name, m in ms.items():
+        assert m.is_watertight, name
+        assert m.is_winding_consistent, name
+        assert m.volume > 0, f"{name}: faces point inwards"
+
+
+def test_smooth_volume_matches_the_voxels(sim, grid):
+    """Marching cubes at level ½ chamfers each convex edge and corner by half a cell, and
+    Taubin smoothing nearly keeps volume: thick materials keep their voxel volume to within a
+    few per cent (10 % bound); thin ones lose more, so only these are checked."""
+    ms = meshes.smooth_meshes(grid)
+    h3 = sim.scene.h ** 3
+    for name in ("lime_plaster", "concrete", "brick"):
+        voxels = sim.voxel_counts()[name] * h3
+        np.testing.assert_allclose(ms[name].volume, voxels, rtol=0.10, err_msg=name)
+
+
+def test_mesh_lies_where_the_voxels_are_in_gltf_axes(sim, grid):
+    """Y-up, exterior at z = 0 facing +Z, the wall towards −z, like the voxel GLB."""
+    ms = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=0))
+    nx, ny, nz, _ = sim.lattice_dims
+    h = sim.scene.h
+    lo = np.min([m.bounds[0] for m in ms.values()], axis=0)
+    hi = np.max([m.bounds[1] for m in ms.values()], axis=0)
+    np.testing.assert_allclose(lo, [0, 0, -nz * h], atol=h)
+    np.testing.assert_allclose(hi, [nx * h, ny * h, 0], atol=h)
+
+
+def test_vertices_follow_the_voxel_displacement(sim):
+    """A uniform displacement d of every voxel moves the whole surface by d (patch z → −z)."""
+    g = meshes.voxel_grid(sim)
+    d = np.array([0.003, -0.002, 0.004], np.float32)
+    g.displacement[:] = d
+    base = meshes.smooth_meshes(meshes.voxel_grid(sim), meshes.MeshOptions(smooth_iterations=0))
+    moved = meshes.smooth_meshes(g, meshes.MeshOptions(smooth_iterations=0))
+    for name in base:
+        np.testing.assert_allclose(moved[name].vertices - base[name].vertices, np.broadcast_to([d[0], d[1], -d[2]], base[name].vertices.shape), atol=1e-6)
+
+
+def test_smoothing_rounds_the_staircase_of_the_pipe(grid):
+    """The voxelised iron pipe is a staircase whose marching-cubes facets meet at 45°; the
+    true surface is a cylinder, so smoothing must bring most facet angles well below that."""
+    raw = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=0))["iron"]
+    smooth = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=10))["iron"]
+    p90 = lambda m: np.percentile(m.face_adjacency_angles, 90)  # noqa: E731
+    assert p90(raw) == pytest.approx(np.pi / 4, abs=0.01)
+    assert p90(smooth) < 0.7 * p90(raw)
+
+
+def test_decimation_keeps_about_the_asked_fraction(grid):
+    full = meshes.smooth_meshes(grid)["lime_plaster"]
+    half = meshes.smooth_meshes(grid, meshes.MeshOptions(decimate=0.5))["lime_plaster"]
+    assert 0.35 * len(full.faces) < len(half.faces) < 0.65 * len(full.faces)
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError, match="decimate"):
+        meshes.MeshOptions(decimate=1.5)
+    with pytest.raises(ValueError, match="smooth_iterations"):
+        meshes.MeshOptions(smooth_iterations=-1)
+
+
+def test_run_writes_a_smooth_glb_per_snapshot(outputs_run):
+    names = sorted(p.name for p in (outputs_run / "frames").glob("*.smooth.glb"))
+    assert names == ["000000.smooth.glb", "000010.smooth.glb", "000020.smooth.glb"]
+    scene = trimesh.load(outputs_run / "frames" / "000020.smooth.glb", force="scene")
+    mats = {g.visual.material.name for g in scene.geometry.values()}
+    assert {"lime_plaster", "brick", "mortar", "iron", "concrete"} <= mats
+    for g in scene.geometry.values():
+        assert g.is_watertight
+
+
+def test_run_options_switch_smooth_meshes_off_and_on(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "r"
+    subprocess.run([sys.executable, "-m", "deepweather", "run", "small-wall", "--out", str(out), "--steps", "0", "-q",
+                    "--no-fields", "--smooth-iterations", "3", "--decimate", "0.5"], check=True, capture_output=True)
+    assert (out / "frames" / "000000.smooth.glb").exists()
+    assert not (out / "fields").exists() or not any((out / "fields").iterdir())
+    out2 = tmp_path / "r2"
+    subprocess.run([sys.executable, "-m", "deepweather", "run", "small-wall", "--out", str(out2), "--steps", "0", "-q", "--no-smooth"],
+                   check=True, capture_output=True)
+    assert not (out2 / "frames" / "000000.smooth.glb").exists()
+    assert (out2 / "fields" / "000000.vti").exists()
