@@ -36,7 +36,9 @@ SetOpt = typer.Option(None, "--set", metavar="KEY=VALUE", help="Override a scene
 
 def fail(message: str, code: int = 2) -> None:
     """Prints one line to stderr and exits."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, markup=True, soft_wrap=True)
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -84,7 +86,7 @@ def run(
         outputs.mesh = MeshOptions(smooth_iterations=smooth_iterations, decimate=decimate if decimate and decimate < 1 else None)
     summary = run_scene(s, out, steps=steps, seed=seed, threads=threads, progress=not quiet, console=err_console, outputs=outputs)
     for what, why in summary.get("outputs_skipped", {}).items():
-        err_console.print(f"[yellow]note:[/] {what} outputs skipped: {why}", highlight=False)
+        err_console.print(f"note: {what} outputs skipped: {why}", highlight=False, markup=False)
     f = summary["final"]
     out_console.print(
         f"{summary['steps']} steps ({summary['simulated_time_h']:.2f} h simulated) in {summary['wall_s']:.1f} s; "
@@ -194,7 +196,7 @@ def plot(
     for p in res.written:
         out_console.print(f"wrote {p}", highlight=False)
     for s in res.skipped:
-        err_console.print(f"[yellow]skipped:[/] {s}", highlight=False)
+        err_console.print(f"skipped: {s}", highlight=False, markup=False)
 
 
 def parse_size(size: str) -> tuple[int, int]:
