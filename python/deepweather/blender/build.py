@@ -19,7 +19,7 @@ from pathlib import Path
 ADDON_DIR = Path(__file__).with_name("addon")
 EXTENSION_ID = "deepweather"
 
-PLATFORM_OF_TAG = {"manylinux": "linux-x64", "musllinux": "linux-x64", "win_amd64": "windows-x64", "macosx": "macos-arm64"}
+PLATFORM_OF_TAG = {"linux_x86_64": "linux-x64", "manylinux": "linux-x64", "musllinux": "linux-x64", "win_amd64": "windows-x64", "macosx": "macos-arm64"}
 
 
 def manifest(version: str, wheels: list[str], platforms: list[str]) -> str:
@@ -45,27 +45,27 @@ files = "Writes the snapshots of a weathering run to a temporary folder"
 
 
 def repack_installed_wheel(dest: Path) -> Path:
-    """A wheel of the installed deepweather distribution (its files and metadata as installed)."""
+    """A wheel of the installed deepweather: the package folder as imported (compiled core
+    included; an editable install works too) and the distribution's METADATA and WHEEL."""
+    import deepweather
+
     dist = importlib.metadata.distribution("deepweather")
     wheel_meta = dist.read_text("WHEEL") or ""
     tags = re.findall(r"^Tag:\s*(\S+)", wheel_meta, re.M)
     if not tags:
         raise RuntimeError("the installed deepweather has no WHEEL tag; build with --wheel PATH")
-    name = f"deepweather-{dist.version}-{tags[0]}.whl"
+    pkg = Path(deepweather.__file__).parent
+    files = sorted(p for p in pkg.rglob("*") if p.is_file() and "__pycache__" not in p.parts and p.suffix not in (".pyc", ".pyo"))
+    if not any(p.name.startswith("_core") and p.suffix in (".so", ".pyd") for p in files):
+        raise RuntimeError(f"{pkg}: no compiled core (_core.*.so); install deepweather with pip first")
     info = f"deepweather-{dist.version}.dist-info"
-    files = [f for f in dist.files or [] if not str(f).startswith("..") and "__pycache__" not in str(f)
-             and not str(f).endswith((".pyc", "RECORD", "INSTALLER", "REQUESTED", "direct_url.json"))]
-    if not any(str(f).startswith("deepweather/_core") for f in files):
-        raise RuntimeError("the installed deepweather lacks its compiled core; install it with pip first")
+    entries = [(f"deepweather/{p.relative_to(pkg).as_posix()}", p.read_bytes()) for p in files]
+    entries += [(f"{info}/METADATA", (dist.read_text("METADATA") or "").encode()), (f"{info}/WHEEL", wheel_meta.encode())]
     dest.mkdir(parents=True, exist_ok=True)
-    out = dest / name
+    out = dest / f"deepweather-{dist.version}-{tags[0]}.whl"
     record = []
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
-        for f in files:
-            data = Path(dist.locate_file(f)).read_bytes()
-            arc = str(f).replace("\\", "/")
-            if arc.endswith("/entry_points.txt"):
-                continue  # no console scripts inside Blender
+        for arc, data in entries:
             z.writestr(arc, data)
             digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
             record.append(f"{arc},sha256={digest},{len(data)}")
