@@ -53,6 +53,20 @@ def load_meshes(glb: Path) -> dict[str, tuple[np.ndarray, np.ndarray, tuple[floa
     return out
 
 
+def _wxyz_towards(d):
+    """Quaternion (w, x, y, z) turning −Z (a light's direction in three.js terms, from its
+    position to its target) so the light shines along −``d`` (``d`` points at the light)."""
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    a = np.array([0.0, 0.0, 1.0])  # +Z maps to d: the light sits at +d and shines back
+    v = np.cross(a, d)
+    c = float(a @ d)
+    if np.linalg.norm(v) < 1e-9:
+        return (1.0, 0.0, 0.0, 0.0) if c > 0 else (0.0, 1.0, 0.0, 0.0)
+    q = np.array([1.0 + c, *v])
+    q /= np.linalg.norm(q)
+    return tuple(float(x) for x in q)
+
+
 class Viewer:
     """The viewer of ``run_dir`` served on 127.0.0.1:``port`` (0 = a free port)."""
 
@@ -69,11 +83,17 @@ class Viewer:
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+y")
         self.server.gui.configure_theme(control_layout="fixed", show_logo=False)
+        # A dim environment and a low sun from the upper left, so that light plaster reads
+        # against the white background and relief shows.
+        self.server.scene.configure_environment_map("city", environment_intensity=0.35)
+        self.server.scene.configure_default_lights(enabled=False)
+        sun = np.array([-0.55, 0.55, 0.63])
+        self.server.scene.add_light_directional("/sun", intensity=2.2, wxyz=_wxyz_towards(sun))
         first = self.meshes(self.steps[-1])
         self.materials = sorted({m for s in [first] for m in s})
         lo, hi = self._bounds(first)
         centre, extent = (lo + hi) / 2, float(np.max(hi - lo))
-        self._camera = (tuple(centre + np.array([0.35, 0.25, 1.4]) * extent), tuple(centre))
+        self._camera = (tuple(centre + np.array([0.45, 0.3, 1.5]) * extent), tuple(centre))
         self.server.initial_camera.position = self._camera[0]
         self.server.initial_camera.look_at = self._camera[1]
         self.server.initial_camera.up = (0.0, 1.0, 0.0)
