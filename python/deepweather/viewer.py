@@ -82,7 +82,7 @@ class Viewer:
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.port = self.server.get_port()
         self.server.scene.set_up_direction("+y")
-        self.server.gui.configure_theme(control_layout="fixed", show_logo=False)
+        self.server.gui.configure_theme(show_logo=False)
         # A dim environment and a low sun from the upper left, so that light plaster reads
         # against the white background and relief shows.
         self.server.scene.configure_environment_map("city", environment_intensity=0.35)
