@@ -108,7 +108,8 @@ def import_glb(bpy, glb: Path, looks: dict, collection=None) -> list:
     """Imports ``glb``; gives each object the Principled material of its voxel type; returns
     the new mesh objects."""
     before = set(bpy.data.objects)
-    bpy.ops.import_scene.gltf(filepath=str(glb))
+    with _quiet_stdout(fds=(1, 2)):  # the importer logs every node
+        bpy.ops.import_scene.gltf(filepath=str(glb))
     objs = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
     mats = {}
     for o in objs:
@@ -210,23 +211,33 @@ def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720), hide=
 
 
 class _quiet_stdout:
-    """Silences Blender's render log (it writes to file descriptor 1, not sys.stdout)."""
+    """Silences Blender's logs (written to the file descriptors, not sys.stdout); errors
+    still arrive as exceptions from the operators."""
+
+    def __init__(self, fds=(1,)):
+        self.fds = fds
 
     def __enter__(self):
         import os
         import sys
 
         sys.stdout.flush()
-        self._saved = os.dup(1)
+        sys.stderr.flush()
         self._null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(self._null, 1)
+        self._saved = [os.dup(fd) for fd in self.fds]
+        for fd in self.fds:
+            os.dup2(self._null, fd)
         return self
 
     def __exit__(self, *exc):
         import os
+        import sys
 
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        for fd, saved in zip(self.fds, self._saved):
+            os.dup2(saved, fd)
+            os.close(saved)
         os.close(self._null)
         return False
 
