@@ -150,7 +150,6 @@ def plot_section(fields, spec: str, png: Path, looks: dict) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
     k, value = parse_plane(spec)

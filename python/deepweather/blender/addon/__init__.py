@@ -38,30 +38,32 @@ class DeepweatherSettings(bpy.types.PropertyGroup):
     running: BoolProperty(default=False)
 
 
+def _patch_size(scene) -> list[float]:
+    import tomllib
+
+    return [float(x) for x in tomllib.loads(scene.to_toml())["patch"]["size"]]
+
+
 def build_scene(settings, frame: weather.PatchFrame | None):
-    """The deepweather Scene for ``settings``, sized to ``frame`` if asked."""
+    """The deepweather Scene for ``settings``: the preset, with the seed and voxel size
+    asked for and, if ``fit_to_selection``, the selection's width and height (the preset's
+    depth is kept)."""
     from deepweather.scene import Scene
 
-    base = Scene.load(settings.preset)
     overrides = {"simulation.seed": int(settings.seed)}
     if settings.voxel_size_mm > 0:
         overrides["patch.h"] = settings.voxel_size_mm / 1000.0
     if settings.fit_to_selection and frame is not None:
-        depth = base.to_toml()  # keep the preset's depth
-        import tomllib
-
-        size = tomllib.loads(depth)["patch"]["size"]
-        overrides["patch.size"] = [round(frame.width, 6), round(frame.height, 6), float(size[2])]
+        depth = _patch_size(Scene.load(settings.preset))[2]
+        overrides["patch.size"] = [round(frame.width, 6), round(frame.height, 6), depth]
     return Scene.load(settings.preset, overrides)
 
 
 def _centred(frame: weather.PatchFrame, scene) -> weather.PatchFrame:
     """``frame`` moved so that a patch of ``scene``'s size is centred on the selection."""
-    import tomllib
-
     from mathutils import Vector
 
-    w, h, _ = tomllib.loads(scene.to_toml())["patch"]["size"]
+    w, h, _ = _patch_size(scene)
     u, v = Vector(frame.across), Vector(frame.up)
     c = Vector(frame.origin) + u * frame.width / 2 + v * frame.height / 2
     o = c - u * w / 2 - v * h / 2
