@@ -37,19 +37,22 @@ def test_render_shows_the_wall_and_a_sequence(outputs_run, tmp_path):
 
 
 def test_cutaway_hides_a_material(outputs_run, tmp_path):
-    """Without the plaster in front, the render sees what lies behind it: bricks (red) at
-    the sides and the concrete back; the pictures differ."""
+    """Without the plaster in front, the render sees the bricks behind it (red); with
+    --voxels a cutaway is refused (the voxel GLB has no faces between materials)."""
     pytest.importorskip("bpy", reason="bpy (deepweather[blender]) is not installed")
     reds, imgs = [], []
     for hide in ([], ["--hide", "lime_plaster"]):
         out = tmp_path / ("cut" if hide else "full")
         subprocess.run([sys.executable, "-m", "deepweather", "render", str(outputs_run), "--samples", "4", "--size", "96x72",
-                        "--voxels", "-o", str(out), *hide], check=True, capture_output=True)
+                        "-o", str(out), *hide], check=True, capture_output=True)
         _, img = wall_pixels(out / "000020.png")
         reds.append(float(((img[..., 0] - img[..., 2]) > 0.15).mean()))
         imgs.append(img)
-    assert reds[1] > reds[0] + 0.01, reds
+    assert reds[1] > reds[0] + 0.15, reds
     assert np.abs(imgs[0] - imgs[1]).mean() > 0.03
+    r = subprocess.run([sys.executable, "-m", "deepweather", "render", str(outputs_run), "--voxels", "--hide", "lime_plaster"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--voxels" in r.stderr
 
 
 def test_without_bpy_one_line_says_how_to_install(outputs_run):

@@ -228,6 +228,8 @@ def render(
         fail(f"{run_dir}: not a run folder (no frames/)")
     from deepweather.simulation import MATERIALS
 
+    if hide and voxels:
+        fail("--hide needs the smoothed meshes (closed per material); the voxel GLB has no faces between materials — drop --voxels")
     for m in hide or []:
         if m not in MATERIALS:
             fail(f"--hide {m}: unknown material; known: {', '.join(MATERIALS)}")

@@ -183,7 +183,8 @@ def place_camera_and_sun(bpy, lo, hi, size, yaw_deg=24.0, pitch_deg=14.0, sun_el
 
 def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720), hide=()) -> Path:
     """Renders one snapshot mesh to ``png`` with Cycles on the CPU, leaving out the voxel
-    types in ``hide`` (a cutaway)."""
+    types in ``hide`` (a cutaway: right for smoothed meshes, closed per material; a voxel
+    GLB has no faces between two materials, so it would show holes)."""
     import bpy
 
     from deepweather import _core
