@@ -152,3 +152,28 @@ def test_runner_can_be_cancelled(bpy):
     r.join(30)
     assert r.done and r.cancelled and r.error is None
     assert r.progress < 1.0
+
+
+def test_extension_installs_and_enables_in_blender(tmp_path):
+    """Blender's own extension installer takes the zip: the bundled wheel lands in the
+    extensions' site-packages and the add-on's operator and settings are registered."""
+    pytest.importorskip("bpy", reason="bpy (deepweather[blender]) is not installed")
+    z = build.build_extension(tmp_path / "dist")
+    code = f"""
+import bpy
+r = bpy.ops.extensions.package_install_files(filepath={str(z)!r}, repo="user_default", enable_on_install=True)
+assert r == {{"FINISHED"}}, r
+assert "bl_ext.user_default.deepweather" in bpy.context.preferences.addons.keys()
+assert hasattr(bpy.types.Scene, "deepweather")
+assert bpy.ops.deepweather.weather_selected.idname() == "DEEPWEATHER_OT_weather_selected"
+print("INSTALLED")
+"""
+    home = tmp_path / "home"
+    home.mkdir()
+    import os
+
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "HOME": str(home), "XDG_CONFIG_HOME": str(home / ".config")})
+    assert "INSTALLED" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+    site = list(home.glob(".config/blender/*/extensions/.local/lib/python3.*/site-packages/deepweather"))
+    assert site and list(site[0].glob("_core*")), "the bundled wheel was not installed"
