@@ -18,6 +18,7 @@ import numpy as np
 STATS_PANELS = [
     ("Water held in the wall", "water, L", [("water_held_l", "water held", 1.0)]),
     ("Rust and ice", "volume, L", [("rust_volume_l", "rust", 1.0), ("ice_volume_l", "ice", 1.0)]),
+    ("Rust and ice voxels", "volume (voxels × h³), L", [("voxels_rust", "rust", None), ("voxels_ice", "ice", None)]),
     ("Broken springs", "springs", [("springs_broken", "broken springs", 1.0)]),
     ("Cracks", "cracks", [("cracks", "cracks", 1.0)]),
     ("Fallen volume", "volume, L", [("fallen_volume_l", "fallen", 1.0), ("fallen_voxels", "fallen", None)]),
@@ -60,13 +61,17 @@ def plot_stats(run_dir: Path, png: Path) -> tuple[Path, list[str]]:
     t = stats["time_s"] / per
     skipped = []
     panels = []
+    have_volumes = any(c in stats for c in ("rust_volume_l", "ice_volume_l"))
     for title, ylabel, cols in STATS_PANELS:
+        if title == "Rust and ice voxels" and have_volumes:
+            continue  # the stage's own volumes (pores filled) beat voxel counts
         present = [c for c in cols if c[0] in stats]
         # One column for fallen volume: litres if written, else voxels × h³.
         if title == "Fallen volume" and present:
             present = present[:1]
         missing = [c[0] for c in cols if c[0] not in stats and not (title == "Fallen volume" and present)]
-        skipped += missing
+        note = "; plotted voxels × h³ instead" if title == "Rust and ice" and not have_volumes and "voxels_rust" in stats else ""
+        skipped += [f"column {c} (not in stats.csv{note})" for c in missing]
         if present:
             panels.append((title, ylabel, present))
     if not panels:
@@ -223,7 +228,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None, sections: list[
     res = PlotResult()
     png, skipped = plot_stats(run_dir, out / "stats.png")
     res.written.append(png)
-    res.skipped += [f"column {c} (not in stats.csv)" for c in skipped]
+    res.skipped += skipped
     files = field_files(run_dir)
     if not files:
         res.skipped.append("cross-sections (no fields/*.vti in the run folder)")
