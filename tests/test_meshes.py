@@ -109,3 +109,24 @@ def test_run_options_switch_smooth_meshes_off_and_on(tmp_path):
                    check=True, capture_output=True)
     assert not (out2 / "frames" / "000000.smooth.glb").exists()
     assert (out2 / "fields" / "000000.vti").exists()
+
+
+def test_fallen_voxels_are_meshed_where_they_lie(sim):
+    """Fallen voxels leave the wall mesh and come back, moved, as the fallen-pieces mesh:
+    a 3 × 3 × 3 block of brick voxels dropped by 0.1 m gives one closed mesh around it."""
+    from types import SimpleNamespace
+
+    h = sim.scene.h
+    block = np.array([[i, j, k] for i in range(3) for j in range(3) for k in range(3)], float)
+    pos = (block + 0.5) * h + np.array([0.02, -0.1, 0.01])
+    fake = SimpleNamespace(fallen=np.ones(27, bool), positions=pos.astype(np.float32), materials=np.full(27, dw.MATERIALS.index("brick"), np.uint8),
+                           scene=sim.scene, lattice_dims=sim.lattice_dims)
+    g = meshes.fallen_grid(fake)
+    ms = meshes.smooth_meshes(g, meshes.MeshOptions(smooth_iterations=0))
+    assert list(ms) == ["brick"] and ms["brick"].is_watertight
+    lo, hi = ms["brick"].bounds
+    # glTF axes: x, y as in the patch, z flipped; at level ½ the faces lie on the block's faces.
+    np.testing.assert_allclose(lo, [0.02, -0.1, -(0.01 + 3 * h)], atol=1e-6)
+    np.testing.assert_allclose(hi, [0.02 + 3 * h, -0.1 + 3 * h, -0.01], atol=1e-6)
+    fake.fallen[:] = False
+    assert meshes.fallen_grid(fake) is None

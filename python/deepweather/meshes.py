@@ -81,6 +81,28 @@ def voxel_grid(sim) -> VoxelGrid:
     return grid
 
 
+def fallen_grid(sim) -> VoxelGrid | None:
+    """The fallen voxels splatted onto a lattice of spacing h by their current (moved)
+    positions, so that fallen pieces can be meshed like the wall; ``None`` if none fell."""
+    fallen = np.asarray(sim.fallen, bool)
+    if not fallen.any():
+        return None
+    h = sim.scene.h
+    margin = sim.lattice_dims[3]
+    pos = sim.positions[fallen].astype(np.float64)
+    idx = np.floor(pos / h).astype(np.int64)
+    idx[:, 2] += margin
+    lo = idx.min(0)
+    idx -= lo
+    shape = tuple(int(x) for x in idx.max(0) + 1)
+    material = np.full(shape, -1, np.int16)
+    material[idx[:, 0], idx[:, 1], idx[:, 2]] = sim.materials[fallen]
+    grid = VoxelGrid(h, margin, material, np.zeros(shape + (3,), np.float32), np.zeros(shape, np.float32))
+    # Cell centres of this grid are offset by lo from the lattice's: carry that as displacement.
+    grid.displacement[:] = (lo * h).astype(np.float32)
+    return grid
+
+
 def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict[str, "trimesh.Trimesh"]:  # noqa: F821
     """One smoothed surface per material present, glTF axes, m."""
     import trimesh
@@ -157,6 +179,15 @@ def write_glb(meshes: dict, path: str | Path) -> Path:
 def export_smooth_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path:
     """The smoothed mesh of ``sim``'s current state as a GLB file."""
     return write_glb(smooth_meshes(voxel_grid(sim), options), path)
+
+
+def export_fallen_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path | None:
+    """The smoothed mesh of the fallen voxels (where they lie now) as a GLB; ``None`` and no
+    file if nothing has fallen."""
+    grid = fallen_grid(sim)
+    if grid is None:
+        return None
+    return write_glb(smooth_meshes(grid, options), path)
 
 
 def missing_dependencies() -> list[str]:

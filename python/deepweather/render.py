@@ -192,6 +192,9 @@ def render_frame(glb: Path, png: Path, samples: int = 32, size=(960, 720), hide=
     looks = {name: (rgb, metal, rough) for name, rgb, metal, rough in _core.material_looks()}
     setup_scene(bpy, samples, size)
     objs = import_glb(bpy, glb, looks)
+    fallen = glb.parent / f"{step_of(glb):06d}.fallen.glb"
+    if fallen.exists():  # the fallen pieces where they lie
+        objs += import_glb(bpy, fallen, looks)
     for o in [o for o in objs if _voxel_type(o) in set(hide)]:
         bpy.data.objects.remove(o)
         objs.remove(o)

@@ -5,6 +5,7 @@ Layout of ``DIR``:
 - ``scene.toml`` — the fully resolved scene (every default written out);
 - ``frames/NNNNNN.glb`` — the voxel surface mesh at each snapshot (Y-up, exterior +Z);
 - ``frames/NNNNNN.smooth.glb`` — the smoothed mesh at each snapshot (``meshes.py``);
+- ``frames/NNNNNN.fallen.glb`` — the fallen pieces where they lie, once something has fallen;
 - ``fields/NNNNNN.vti`` — saturation, material, displacement, damage per cell (``fields.py``);
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``summary.json`` — totals and timings of the run.
@@ -59,6 +60,9 @@ def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None =
             q = frame_path(out, sim.step_index, ".smooth.glb")
             meshes.export_smooth_glb(sim, q, outputs.mesh or meshes.MeshOptions())
             written.append(str(q.relative_to(out)))
+            q = frame_path(out, sim.step_index, ".fallen.glb")
+            if meshes.export_fallen_glb(sim, q, outputs.mesh or meshes.MeshOptions()):
+                written.append(str(q.relative_to(out)))
     if outputs.fields:
         import importlib.util
 
