@@ -18,10 +18,15 @@ from . import weather
 _RUNNERS: dict[str, weather.Runner] = {}
 
 
-def _presets(self, context):
-    from deepweather import _core
+_PRESET_ITEMS: list = []  # Blender needs the strings of dynamic enum items kept alive
 
-    return [(name, name, desc) for name, desc in _core.presets()]
+
+def _presets(self, context):
+    if not _PRESET_ITEMS:
+        from deepweather import _core
+
+        _PRESET_ITEMS.extend((name, name, desc) for name, desc in _core.presets())
+    return _PRESET_ITEMS
 
 
 class DeepweatherSettings(bpy.types.PropertyGroup):
