@@ -220,7 +220,7 @@ def render(
     hide: Optional[List[str]] = typer.Option(None, "--hide", metavar="MATERIAL", help="Leave a voxel type out, e.g. lime_plaster (repeatable): a cutaway."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the PNGs (default DIR/renders)."),
 ):
-    """Blender Cycles renders of snapshots (needs deepweather[blender])."""
+    """Blender Cycles renders of snapshots (needs bpy: the blender extra)."""
     from deepweather import render as r
 
     wh = parse_size(size)
