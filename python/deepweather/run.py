@@ -4,6 +4,10 @@ Layout of ``DIR``:
 
 - ``scene.toml`` — the fully resolved scene of the run (seed and total steps included);
 - ``frames/NNNNNN.glb`` — the voxel surface mesh at each snapshot (Y-up, exterior +Z);
+- ``frames/NNNNNN.smooth.glb`` — the smoothed mesh at each snapshot (``meshes.py``);
+- ``frames/NNNNNN.fallen.glb`` — the fallen pieces where they lie, once something has fallen;
+- ``frames/NNNNNN.cracks.ply`` — the cracks as polylines;
+- ``fields/NNNNNN.vti`` — saturation, material, displacement, damage per cell (``fields.py``);
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``checkpoint.ckpt`` — the last checkpoint (every ``simulation.checkpoint_every`` steps, on
   interrupt and at the end);
@@ -21,6 +25,7 @@ import platform
 import shutil
 import signal
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rich.console import Console
@@ -56,13 +61,65 @@ def write_text_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_snapshot(sim: Simulation, out: Path) -> list[str]:
-    """Writes the outputs of one snapshot; returns the paths written (relative to ``out``)."""
-    final = frame_path(out, sim.step_index)
-    tmp = final.with_name(f".{final.name}.part")
-    sim.export_glb(tmp)
+@dataclass
+class SnapshotOutputs:
+    """Which outputs a snapshot writes besides the voxel GLB; ``skipped`` collects the ones
+    left out for a missing optional package (reported once in summary.json)."""
+
+    smooth: bool = True
+    mesh: "object | None" = None  # meshes.MeshOptions; None = its defaults
+    fields: bool = True
+    skipped: dict = field(default_factory=dict)
+
+
+def _atomic(final: Path, write) -> bool:
+    """Calls ``write(tmp)`` and renames ``tmp`` to ``final``; returns what ``write`` returned
+    (a falsy value means nothing was written)."""
+    # Keep the suffix: writers choose the format by it.
+    tmp = final.with_name(f".{final.name[: len(final.name) - len(final.suffix)]}.part{final.suffix}")
+    wrote = write(tmp)
+    if wrote is False:
+        tmp.unlink(missing_ok=True)
+        return False
     os.replace(tmp, final)
-    return [str(final.relative_to(out))]
+    return True
+
+
+def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None = None) -> list[str]:
+    """Writes the outputs of one snapshot, each complete or not at all; returns the paths
+    written (relative to ``out``)."""
+    outputs = outputs or SnapshotOutputs()
+    k = sim.step_index
+    written = []
+
+    def put(path: Path, write) -> None:
+        if _atomic(path, write):
+            written.append(str(path.relative_to(out)))
+
+    put(frame_path(out, k), sim.export_glb)
+    if hasattr(sim._core, "export_cracks_ply"):
+        put(frame_path(out, k, ".cracks.ply"), lambda p: sim._core.export_cracks_ply(os.fspath(p)))
+    if outputs.smooth:
+        from deepweather import meshes
+
+        missing = meshes.missing_dependencies()
+        if missing:
+            outputs.skipped["smooth"] = f"needs {', '.join(missing)}: pip install 'deepweather[outputs]'"
+        else:
+            opts = outputs.mesh or meshes.MeshOptions()
+            put(frame_path(out, k, ".smooth.glb"), lambda p: meshes.export_smooth_glb(sim, p, opts))
+            put(frame_path(out, k, ".fallen.glb"), lambda p: bool(meshes.export_fallen_glb(sim, p, opts)))
+    if outputs.fields:
+        import importlib.util
+
+        if importlib.util.find_spec("vtk") is None:
+            outputs.skipped["fields"] = "needs vtk: pip install 'deepweather[outputs]'"
+        else:
+            from deepweather.fields import write_vti
+
+            (out / "fields").mkdir(exist_ok=True)
+            put(out / "fields" / f"{k:06d}.vti", lambda p: write_vti(sim, p))
+    return written
 
 
 def _with(scene: Scene, overrides: list[tuple[str, str]]) -> Scene:
@@ -85,6 +142,7 @@ def run(
     progress: bool = True,
     console: Console | None = None,
     overwrite: bool = False,
+    outputs: SnapshotOutputs | None = None,
 ) -> dict:
     """Simulates ``scene`` for ``steps`` (default: the scene's) into ``out``; returns the summary.
 
@@ -112,11 +170,19 @@ def run(
         w = csv.writer(f)
         w.writerow(row.keys())
         w.writerow(_fmt(row.values()))
-    frames = write_snapshot(sim, out)
-    return _drive(sim, scene, out, scene.steps, frames, progress, console, generate_s=sim.generate_s)
+    outputs = outputs or SnapshotOutputs()
+    frames = write_snapshot(sim, out, outputs)
+    return _drive(sim, scene, out, scene.steps, frames, progress, console, generate_s=sim.generate_s, outputs=outputs)
 
 
-def resume(out: str | Path, steps: int | None = None, threads: int | None = None, progress: bool = True, console: Console | None = None) -> dict:
+def resume(
+    out: str | Path,
+    steps: int | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    console: Console | None = None,
+    outputs: SnapshotOutputs | None = None,
+) -> dict:
     """Continues the run in ``out`` from its last checkpoint up to ``steps`` in total (default:
     the run's ``simulation.steps``). The result is bit-identical to an uninterrupted run."""
     out = Path(out)
@@ -140,10 +206,20 @@ def resume(out: str | Path, steps: int | None = None, threads: int | None = None
         w.writerows(body)
     os.replace(tmp, out / "stats.csv")
     frames = sorted(str(p.relative_to(out)) for p in (out / "frames").glob("[0-9]*.glb") if int(p.name[:6]) <= sim.step_index)
-    return _drive(sim, scene, out, scene.steps, frames, progress, console, generate_s=0.0)
+    return _drive(sim, scene, out, scene.steps, frames, progress, console, generate_s=0.0, outputs=outputs or SnapshotOutputs())
 
 
-def _drive(sim: Simulation, scene: Scene, out: Path, total: int, frames: list[str], progress: bool, console: Console | None, generate_s: float) -> dict:
+def _drive(
+    sim: Simulation,
+    scene: Scene,
+    out: Path,
+    total: int,
+    frames: list[str],
+    progress: bool,
+    console: Console | None,
+    generate_s: float,
+    outputs: SnapshotOutputs,
+) -> dict:
     console = console or Console(stderr=True)
     every = max(1, scene.snapshot_every)
     ckpt_every = _checkpoint_every(scene)
@@ -182,7 +258,7 @@ def _drive(sim: Simulation, scene: Scene, out: Path, total: int, frames: list[st
                     writer.writerow(_fmt(sim.stats().values()))
                     k = sim.step_index
                     if k % every == 0 or k == total:
-                        frames += write_snapshot(sim, out)
+                        frames += write_snapshot(sim, out, outputs)
                     if ckpt_every and k % ckpt_every == 0:
                         f.flush()
                         sim.save_checkpoint(out / CHECKPOINT)
@@ -220,6 +296,7 @@ def _drive(sim: Simulation, scene: Scene, out: Path, total: int, frames: list[st
         "stage_s": sim.stage_seconds(),
         "final": final,
         "frames": frames,
+        "outputs_skipped": outputs.skipped,
         "digest": sim.digest(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
@@ -243,4 +320,4 @@ def _fmt(values) -> list[str]:
     return out
 
 
-__all__ = ["run", "resume", "write_snapshot", "frame_path", "Interrupted", "STAGES"]
+__all__ = ["run", "resume", "write_snapshot", "frame_path", "SnapshotOutputs", "Interrupted", "STAGES"]
