@@ -91,7 +91,10 @@ pub fn scene_hash(scene: &Scene) -> u64 {
 
 /// Serialises a snapshot into checkpoint bytes.
 pub fn encode(scene: &Scene, snapshot: &Snapshot) -> Vec<u8> {
-    frame(scene, &bincode::serialize(snapshot).expect("state serialises"))
+    frame(
+        scene,
+        &bincode::serialize(snapshot).expect("state serialises"),
+    )
 }
 
 /// Puts the header (magic, version, scene hash, length, CRC-32) in front of a payload.

@@ -23,8 +23,8 @@
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
 pub mod breakage;
-pub mod checkpoint;
 pub mod calibrate;
+pub mod checkpoint;
 pub mod climate;
 pub mod connectivity;
 pub mod cracks;
