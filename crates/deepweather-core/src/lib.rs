@@ -24,6 +24,7 @@
 
 pub mod breakage;
 pub mod calibrate;
+pub mod checkpoint;
 pub mod climate;
 pub mod connectivity;
 pub mod cracks;
@@ -48,6 +49,7 @@ pub mod validate;
 pub mod voxel;
 pub mod water;
 
+pub use checkpoint::CheckpointError;
 pub use error::{OutputError, SceneError};
 pub use lattice::Lattice;
 pub use material::{MaterialId, MaterialParams, MaterialTable};

@@ -52,9 +52,16 @@ const FACE_CORNERS: [[[f32; 3]; 4]; 6] = [
 ];
 
 /// Whether voxel `v`'s face `k` (0..6) is on the surface: the neighbour cell is outside the
-/// lattice, empty, holds a fallen or invisible voxel, or the spring across the face is broken.
+/// lattice, empty, holds a fallen, invisible or excluded voxel, or the spring across the face
+/// is broken.
 #[inline]
-fn face_visible(lattice: &Lattice, voxels: &VoxelSet, v: usize, k: usize) -> bool {
+fn face_visible(
+    lattice: &Lattice,
+    voxels: &VoxelSet,
+    v: usize,
+    k: usize,
+    include: &impl Fn(usize) -> bool,
+) -> bool {
     if voxels.springs[v] & (1 << k) == 0 {
         return true;
     }
@@ -65,13 +72,14 @@ fn face_visible(lattice: &Lattice, voxels: &VoxelSet, v: usize, k: usize) -> boo
             w == EMPTY
                 || voxels.flags[w as usize] & FALLEN != 0
                 || voxels.material[w as usize] == MaterialId::Space as u8
+                || !include(w as usize)
         }
     }
 }
 
 /// The voxel surface mesh of the voxels for which `include(v)` holds, one mesh per material
-/// present. Positions are the displaced voxel centres ± h/2.
-#[allow(clippy::needless_range_loop)]
+/// present; excluded voxels count as air, so the mesh of any subset is closed. Positions are
+/// the displaced voxel centres ± h/2.
 pub fn surface_mesh(
     lattice: &Lattice,
     voxels: &VoxelSet,
@@ -87,8 +95,8 @@ pub fn surface_mesh(
             continue;
         }
         let p = voxels.pos[v];
-        for k in 0..6 {
-            if !face_visible(lattice, voxels, v, k) {
+        for (k, corners) in FACE_CORNERS.iter().enumerate() {
+            if !face_visible(lattice, voxels, v, k, &include) {
                 continue;
             }
             let mesh = &mut meshes[m];
@@ -96,7 +104,7 @@ pub fn surface_mesh(
             let [dx, dy, dz] = crate::lattice::OFFSETS[k];
             let normal = [dx as f32, dy as f32, -(dz as f32)];
             // Patch → glTF flips z, which mirrors; reverse the winding to stay outward-facing.
-            for c in FACE_CORNERS[k].iter().rev() {
+            for c in corners.iter().rev() {
                 let x = p[0] + (c[0] - 0.5) * h;
                 let y = p[1] + (c[1] - 0.5) * h;
                 let z = p[2] + (c[2] - 0.5) * h;

@@ -10,7 +10,7 @@ pub const STUCK: u8 = 4;
 
 /// Rain particles in flight or walking, struct of arrays. Order is spawn order (stable), so
 /// processing them in index order is deterministic.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ParticleSet {
     /// Serial number (keys the particle's random stream).
     pub id: Vec<u64>,

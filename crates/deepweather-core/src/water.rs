@@ -97,7 +97,7 @@ fn normalise(v: [f64; 3]) -> [f64; 3] {
 }
 
 /// An axis-aligned box of lattice cells, [lo, hi) per axis (x, y, kz).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct CellBox {
     pub lo: [usize; 3],
     pub hi: [usize; 3],
@@ -139,7 +139,7 @@ impl CellBox {
 }
 
 /// Counters of the water stage (for performance reports), cumulative.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WaterCounters {
     /// Particle-steps processed (each particle handled in a step counts once).
     pub particles_processed: u64,
@@ -153,33 +153,59 @@ pub struct WaterCounters {
     pub substeps: u64,
 }
 
-/// Derived water parameters and scratch of a run (not part of the physical state except
-/// `next_particle`, which the digest includes through the particles' ids).
-#[derive(Clone, Debug, Default)]
+/// Derived water parameters and scratch of a run. Only `next_particle`, `wet` and the
+/// counters are state (checkpointed); the rest is rebuilt from the scene by [`setup`].
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct MoistureState {
-    /// Per material code: the derived parameters (calibrate.rs).
-    pub params: Vec<MoistureParams>,
-    /// Per material code: absorption lookup table over s.
-    pub tables: Vec<Vec<f32>>,
-    /// Rain weight ∈ [0, 1] of each face column `ix + nx·iy`.
-    pub weight: Vec<f32>,
-    /// Cumulative weights (for drawing a column).
-    pub cdf: Vec<f64>,
-    /// Rain area a of Eq. 5, m².
-    pub area_m2: f64,
     /// Serial number of the next particle.
     pub next_particle: u64,
-    /// Counters.
-    pub counters: WaterCounters,
     /// Continuum: wet region (cells with θ_r ≥ `WET_THRESHOLD`).
     pub wet: Option<CellBox>,
+    /// Counters.
+    pub counters: WaterCounters,
+    /// Per material code: the derived parameters (calibrate.rs).
+    #[serde(skip)]
+    pub params: Vec<MoistureParams>,
+    /// Per material code: absorption lookup table over s.
+    #[serde(skip)]
+    pub tables: Vec<Vec<f32>>,
+    /// Rain weight ∈ [0, 1] of each face column `ix + nx·iy`.
+    #[serde(skip)]
+    pub weight: Vec<f32>,
+    /// Cumulative weights (for drawing a column).
+    #[serde(skip)]
+    pub cdf: Vec<f64>,
+    /// Rain area a of Eq. 5, m².
+    #[serde(skip)]
+    pub area_m2: f64,
+    #[serde(skip)]
     cur: Vec<f64>,
+    #[serde(skip)]
     next: Vec<f64>,
+    #[serde(skip)]
     ex: Vec<f64>,
+    #[serde(skip)]
     cell_mat: Vec<u8>,
+    #[serde(skip)]
     landing: Vec<u32>,
+    #[serde(skip)]
     exposed: Vec<u32>,
+    #[serde(skip)]
     geometry_key: Option<(usize, u64, u64)>,
+}
+
+/// Rebuilds the water setup of a resumed run, keeping the state parts of `saved`.
+pub fn restore(
+    scene: &Scene,
+    materials: &MaterialTable,
+    lattice: &Lattice,
+    saved: &MoistureState,
+) -> Result<MoistureState, SceneError> {
+    let mut m = setup(scene, materials, lattice)?;
+    m.next_particle = saved.next_particle;
+    m.wet = saved.wet;
+    m.counters = saved.counters;
+    Ok(m)
 }
 
 /// Builds the water setup of a run: derived material parameters and the rain area (loading

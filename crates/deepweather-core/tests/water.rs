@@ -427,3 +427,30 @@ fn rain_reaches_material_behind_fallen_plaster() {
     assert!(brick > 0.5 * sim.state.water.rain_in_l, "brick {brick}");
     assert!(sim.water_residual_l().abs() <= 1e-9 * sim.state.water.rain_in_l);
 }
+
+/// A run resumed from a checkpoint continues bit for bit, particles in flight and the
+/// continuum's wet region included.
+#[test]
+fn water_resume_from_checkpoint_is_bit_identical() {
+    for mode in ["particles", "diffusion"] {
+        let t = format!("\"{mode}\"");
+        let s = scene(
+            "small-wall",
+            &[("simulation.transport", &t), ("simulation.dt", "10.0")],
+        );
+        let mut full = Simulation::new(s.clone(), 1).unwrap();
+        let mut part = Simulation::new(s.clone(), 1).unwrap();
+        for _ in 0..30 {
+            full.step();
+        }
+        for _ in 0..12 {
+            part.step();
+        }
+        let bytes = part.checkpoint_bytes();
+        let mut resumed = Simulation::from_checkpoint(s, &bytes, "mem", 2).unwrap();
+        for _ in 12..30 {
+            resumed.step();
+        }
+        assert_eq!(resumed.digest(), full.digest(), "{mode}");
+    }
+}

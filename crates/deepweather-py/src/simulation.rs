@@ -7,7 +7,7 @@ use deepweather_core::Simulation;
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 
-use crate::errors::{output_err, scene_err};
+use crate::errors::{checkpoint_err, output_err, scene_err};
 use crate::scene::PyScene;
 
 /// A run of a scene.
@@ -35,6 +35,32 @@ impl PySimulation {
             .allow_threads(|| Simulation::new(s, threads))
             .map_err(scene_err)?;
         Ok(PySimulation { inner })
+    }
+
+    /// Continues a run from the checkpoint file at `path`, which must belong to `scene`.
+    #[staticmethod]
+    #[pyo3(signature = (scene, path, threads = 0))]
+    fn from_checkpoint(
+        py: Python<'_>,
+        scene: &PyScene,
+        path: std::path::PathBuf,
+        threads: usize,
+    ) -> PyResult<Self> {
+        let s = scene.inner.clone();
+        let inner = py
+            .allow_threads(|| {
+                let bytes = deepweather_core::checkpoint::read(&path)?;
+                Simulation::from_checkpoint(s, &bytes, &path.display().to_string(), threads)
+            })
+            .map_err(checkpoint_err)?;
+        Ok(PySimulation { inner })
+    }
+
+    /// Writes a checkpoint of the whole state to `path` atomically.
+    fn save_checkpoint(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let sim = &self.inner;
+        py.allow_threads(|| sim.save_checkpoint(&path))
+            .map_err(checkpoint_err)
     }
 
     /// Advances `n` steps, with the GIL released.
@@ -76,6 +102,12 @@ impl PySimulation {
     #[getter]
     fn voxel_count(&self) -> usize {
         self.inner.state.voxels.len()
+    }
+
+    /// Voxels at generation.
+    #[getter]
+    fn initial_voxel_count(&self) -> u64 {
+        self.inner.state.events.initial_voxels
     }
 
     /// Intact springs.
@@ -222,11 +254,30 @@ impl PySimulation {
         format!("{:016x}", self.inner.digest())
     }
 
-    /// Writes the voxel surface mesh of the wall (fallen voxels excluded) as a GLB file.
-    fn export_glb(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+    /// Writes the voxel surface mesh of the wall (fallen voxels excluded) as a GLB file;
+    /// materials named in `hide` are left out as if they were air (a cutaway).
+    #[pyo3(signature = (path, hide = Vec::new()))]
+    fn export_glb(
+        &self,
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        hide: Vec<String>,
+    ) -> PyResult<()> {
+        let mut hidden = [false; deepweather_core::material::MATERIAL_COUNT];
+        for name in &hide {
+            let m = deepweather_core::MaterialId::from_name(name).ok_or_else(|| {
+                crate::errors::OutputError::new_err(format!(
+                    "hide: unknown material `{name}`; known: {}",
+                    deepweather_core::MaterialId::names_list()
+                ))
+            })?;
+            hidden[m.index()] = true;
+        }
         let s = &self.inner.state;
         py.allow_threads(|| {
-            let meshes = surface_mesh(&s.lattice, &s.voxels, |v| s.voxels.in_wall(v));
+            let meshes = surface_mesh(&s.lattice, &s.voxels, |v| {
+                s.voxels.in_wall(v) && !hidden[s.voxels.material[v] as usize]
+            });
             write_glb(&path, &meshes)
         })
         .map_err(output_err)
