@@ -356,3 +356,27 @@ pub fn validate_moisture(
         summary,
     }
 }
+
+/// What `deepweather calibrate MATERIAL` reports: the derived parameters and the sorptivity
+/// each transport mode then achieves in a short ponded-uptake run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CalibrationReport {
+    pub material: String,
+    pub params: MoistureParams,
+    /// The experiment the achieved figures come from.
+    pub config: ValidationConfig,
+    pub achieved: Summary,
+}
+
+/// Derives `material`'s water parameters for lattice spacing `h` and measures what both
+/// transport modes achieve (a quick validation run at the validation's own spacing).
+pub fn calibration_report(material: MaterialId, p: &MaterialParams, h: f64) -> CalibrationReport {
+    let cfg = ValidationConfig::default();
+    let v = validate_moisture(material, p, &cfg);
+    CalibrationReport {
+        material: material.name().into(),
+        params: derive(p, h),
+        config: cfg,
+        achieved: v.summary,
+    }
+}

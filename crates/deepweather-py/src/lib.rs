@@ -1,11 +1,12 @@
 //! Python bindings of `deepweather-core`: thin wrappers, numpy arrays across the boundary,
-//! typed exceptions. One file per domain: `scene.rs`, `simulation.rs`, `errors.rs`.
+//! typed exceptions. One file per domain: `scene.rs`, `simulation.rs`, `water.rs`, `errors.rs`.
 
 use pyo3::prelude::*;
 
 mod errors;
 mod scene;
 mod simulation;
+mod water;
 
 /// The compiled core of the `deepweather` package.
 #[pymodule]
@@ -16,6 +17,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene::presets, m)?)?;
     m.add_function(wrap_pyfunction!(scene::material_names, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::stage_names, m)?)?;
+    m.add_function(wrap_pyfunction!(water::calibrate, m)?)?;
+    m.add_function(wrap_pyfunction!(water::validate_moisture, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
