@@ -17,6 +17,11 @@ fn main() {
         sim.step();
         water_s += sim.times.last[0].as_secs_f64();
         if (i + 1) % (steps / 10).max(1) == 0 {
+            let v = &sim.state.voxels;
+            let sat_iron = (0..v.len())
+                .filter(|&j| v.material[j] == 5 && v.saturation[j] >= 0.999)
+                .count();
+            println!("  iron saturated: {sat_iron}");
             let st = sim.stats();
             let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
             let c = sim.state.moisture.counters;

@@ -722,8 +722,9 @@ fn advance(
             let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
             let mut nbv = [usize::MAX; 6];
             let mut total = 0.0;
+            let nbs = face_neighbours(lat, c);
             for k in 0..6 {
-                let Some(n) = lat.neighbour(c, k) else {
+                let Some(n) = nbs[k] else {
                     continue;
                 };
                 match walk.voxel_at(n) {
@@ -780,7 +781,7 @@ fn advance(
                         continue;
                     }
                     // Leaves into the empty cell as a film flow, under gravity.
-                    let n = lat.neighbour(c, k).expect("open neighbour");
+                    let n = nbs[k].expect("open neighbour");
                     let cc = lat.cell_centre(c);
                     let nc = lat.cell_centre(n);
                     let o = OFFSETS[k];
@@ -803,7 +804,7 @@ fn advance(
                     }
                 }
                 _ => {
-                    let n = lat.neighbour(c, k).expect("porous neighbour");
+                    let n = nbs[k].expect("porous neighbour");
                     let w = nbv[k];
                     ps.cell[i] = n as u32;
                     let mw = walk.material[w] as usize;
@@ -822,6 +823,21 @@ fn advance(
             return Fate::Alive;
         }
     }
+}
+
+/// The 6 face neighbours of `cell` in `lattice::OFFSETS` order (None outside the lattice).
+#[inline]
+fn face_neighbours(lat: &Lattice, cell: usize) -> [Option<usize>; 6] {
+    let (ix, iy, kz) = lat.coords(cell);
+    let (nx, plane) = (lat.nx, lat.nx * lat.ny);
+    [
+        (ix + 1 < lat.nx).then(|| cell + 1),
+        (ix > 0).then(|| cell - 1),
+        (iy + 1 < lat.ny).then(|| cell + nx),
+        (iy > 0).then(|| cell - nx),
+        (kz + 1 < lat.nk()).then(|| cell + plane),
+        (kz > 0).then(|| cell - plane),
+    ]
 }
 
 /// A particle blocked in an empty cell slides down: returns false when the cell below is
@@ -961,6 +977,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             None
         }
     };
+    let moisture_landing = &moisture.landing;
     // Loads θ_r from the f32 saturation for every cell of `b` (grown by one) not yet loaded.
     let mut loaded: Option<CellBox> = None;
     let mut d_max = 0.0f64;
@@ -988,7 +1005,10 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                         let cm = &cont[m];
                         cur[c] = cm.r_of(voxels.saturation[v]);
                         cell_mat[c] = m as u8;
-                        if !cm.film {
+                        // Stability bound from the cells that can change fast: wet ones and
+                        // rain cells (a dry cell's own D is below D_s·e^{−B·(1−10⁻⁴)}).
+                        let rained = raining && moisture_landing[ix + nx * iy] == kz as u32;
+                        if !cm.film && (cur[c] >= WET_THRESHOLD || rained) {
                             *d_max = d_max.max(cm.d(1.0));
                         }
                     }
@@ -1007,6 +1027,19 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
 
     let landing = &moisture.landing;
     let weight = &moisture.weight;
+    let mut landing_d_max = 0.0f64;
+    if raining {
+        for (col, &kz) in landing.iter().enumerate() {
+            if kz != u32::MAX {
+                let c = col + plane * kz as usize;
+                if let Some((_, m)) = porous_at(c) {
+                    if !cont[m].film {
+                        landing_d_max = landing_d_max.max(cont[m].d(1.0));
+                    }
+                }
+            }
+        }
+    }
     let mut t = 0.0;
     let mut accepted_l = 0.0;
     let mut wet = moisture.wet;
@@ -1045,7 +1078,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         let cur = &moisture.cur;
         let ex = &moisture.ex;
         let cmat = &moisture.cell_mat;
-        let results: Vec<(f64, f64, Option<CellBox>)> = moisture
+        let results: Vec<(f64, f64, Option<CellBox>, f64)> = moisture
             .next
             .par_chunks_mut(plane)
             .enumerate()
@@ -1054,6 +1087,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                 let mut acc = 0.0;
                 let mut off = 0.0;
                 let mut wb: Option<CellBox> = None;
+                let mut dm = 0.0f64;
                 for iy in r.lo[1]..r.hi[1] {
                     for ix in r.lo[0]..r.hi[0] {
                         let c = ix + nx * (iy + ny * kz);
@@ -1116,14 +1150,19 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                         slab[ix + nx * iy] = rn;
                         if rn >= WET_THRESHOLD {
                             wb = CellBox::union(wb, Some(CellBox::of(ix, iy, kz)));
+                            if !cm.film {
+                                dm = dm.max(cm.d0 * cm.b.exp());
+                            }
                         }
                     }
                 }
-                (acc, off, wb)
+                (acc, off, wb, dm)
             })
             .collect();
         let mut new_wet = None;
-        for (acc, off, wb) in results {
+        d_max = landing_d_max;
+        for (acc, off, wb, dm) in results {
+            d_max = d_max.max(dm);
             accepted_l += acc;
             water.rain_in_l += off;
             water.runoff_l += off - acc;
