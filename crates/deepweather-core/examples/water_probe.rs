@@ -1,5 +1,10 @@
 use deepweather_core::{preset, Scene, Simulation};
 use std::time::Instant;
+fn cpu_s() -> f64 {
+    let t = std::fs::read_to_string("/proc/self/stat").unwrap();
+    let f: Vec<&str> = t.rsplit(')').next().unwrap().split_whitespace().collect();
+    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+}
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).cloned().unwrap_or("particles".into());
@@ -12,6 +17,7 @@ fn main() {
     let scene = Scene::from_toml_str(preset("standard-wall").unwrap(), &o).unwrap();
     let mut sim = Simulation::new(scene, 0).unwrap();
     let t0 = Instant::now();
+    let c0 = cpu_s();
     let mut water_s = 0.0;
     for i in 0..steps {
         sim.step();

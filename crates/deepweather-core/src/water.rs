@@ -47,6 +47,9 @@ pub const FILM_SPEED_M_S: f64 = 0.2;
 pub const WET_THRESHOLD: f64 = 1e-4;
 /// `cell_mat` marker of a cell that holds no water (empty, fallen or non-porous).
 const NO_WATER: u8 = u8::MAX;
+/// Continuum: a film (iron) saturates once a porous neighbour holds at least this relative
+/// water content θ_r (a wet plaster wets the metal surface it touches).
+pub const FILM_WETTING: f64 = 0.5;
 /// Largest face-intensity ratio I/R of a rain direction vector (drops nearly horizontal).
 pub const MAX_DRIVING_RATIO: f64 = 20.0;
 
@@ -905,6 +908,13 @@ impl Cont {
     }
 }
 
+/// Drive of the uptake of a film cell at θ_r = `r_film` from a porous neighbour at `r_p`: the
+/// film is in equilibrium at θ_r = min(1, r_p / `FILM_WETTING`), and only takes water up.
+#[inline]
+fn film_drive(r_p: f64, r_film: f64) -> f64 {
+    ((r_p / FILM_WETTING).min(1.0) - r_film).max(0.0)
+}
+
 #[inline]
 fn harmonic(a: f64, b: f64) -> f64 {
     if a + b > 0.0 {
@@ -1120,10 +1130,11 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                             flux += if cm.film && cn.film {
                                 0.0
                             } else if cm.film {
+                                // c is a film, n its porous neighbour.
                                 let dn = cn.d0 * ex[n];
-                                harmonic(cn.dtheta * dn, cm.dtheta * dn) * (rj - ri).max(0.0) / h
+                                harmonic(cn.dtheta * dn, cm.dtheta * dn) * film_drive(rj, ri) / h
                             } else if cn.film {
-                                -harmonic(cm.dtheta * di, cn.dtheta * di) * (ri - rj).max(0.0) / h
+                                -harmonic(cm.dtheta * di, cn.dtheta * di) * film_drive(ri, rj) / h
                             } else if ri < WET_THRESHOLD && rj < WET_THRESHOLD {
                                 0.0
                             } else if m == mn {

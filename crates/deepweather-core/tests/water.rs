@@ -77,6 +77,10 @@ fn continuum_sorptivity_within_2_percent_for_b_6_7_8() {
             p.sorptivity_mm_min05
         );
         assert!(r2 > 0.999, "B={b}: R² {r2}");
+        eprintln!(
+            "B={b}: continuum S {:.5} mm/min^½ (R² {r2:.6})",
+            s_fit / MM_MIN05
+        );
         assert!(run.max_err < 1e-9, "balance {}", run.max_err);
     }
 }
@@ -154,6 +158,7 @@ fn ponding_time_near_s2_over_2q2() {
     }
     let tp = ponded_at.expect("the surface ponds");
     let ratio = tp / t_p;
+    eprintln!("ponding: t_p = {tp} s, S²/(2q²) = {t_p} s, ratio {ratio:.3}");
     assert!((0.6..1.4).contains(&ratio), "t_p {tp} s vs {t_p} s");
 }
 
