@@ -36,6 +36,13 @@ fn main() {
         }
     }
     let c = sim.state.moisture.counters;
+    let cpu = cpu_s() - c0;
+    println!(
+        "cpu {cpu:.1}s: particles/cpu-s {:.3e} hops/cpu-s {:.3e} cells/cpu-s {:.3e}",
+        c.particles_processed as f64 / cpu,
+        c.hops as f64 / cpu,
+        c.cell_updates as f64 / cpu
+    );
     println!(
         "total {:?}, water stage {:.3}s; particles/s {:.3e} hops/s {:.3e} cell updates/s {:.3e}",
         t0.elapsed(),
