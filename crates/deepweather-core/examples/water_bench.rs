@@ -1,3 +1,10 @@
+//! Water-stage benchmark on the `standard-wall` preset: runs N steps in one transport mode and
+//! prints the water ledger, the iron voxels saturated so far, and the rates the issue asks for
+//! (particles processed and continuum cell updates per second of the water stage and per CPU
+//! second).
+//!
+//! `cargo run --release --example water_bench -- [particles|diffusion] [STEPS] [DT_S]`
+
 use deepweather_core::{preset, Scene, Simulation};
 use std::time::Instant;
 fn cpu_s() -> f64 {
