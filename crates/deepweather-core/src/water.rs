@@ -223,7 +223,22 @@ pub fn setup(
         .iter()
         .map(|&m| derive(materials.get(m), h))
         .collect();
-    let tables = params.iter().map(|p| p.walk.curve.table()).collect();
+    // A film (iron) or a cavity (space, porosity 1) takes any particle until it is full: a
+    // film forms on the first water, free water pools in a hollow; porous materials use
+    // their fitted curve.
+    let tables = MaterialId::ALL
+        .iter()
+        .zip(&params)
+        .map(|(&m, p)| {
+            if p.film || materials.get(m).porosity >= 0.999 {
+                let mut t = vec![1.0f32; ABSORPTION_TABLE];
+                t[ABSORPTION_TABLE - 1] = 0.0;
+                t
+            } else {
+                p.walk.curve.table()
+            }
+        })
+        .collect();
     let weight = rain_weights(&scene.rain, lattice)?;
     let mut cdf = Vec::with_capacity(weight.len());
     let mut acc = 0.0;
@@ -1132,9 +1147,13 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                             } else if cm.film {
                                 // c is a film, n its porous neighbour.
                                 let dn = cn.d0 * ex[n];
-                                harmonic(cn.dtheta * dn, cm.dtheta * dn) * film_drive(rj, ri) / h
+                                harmonic(cn.dtheta * dn, cm.dtheta * cn.d0 * cn.b.exp())
+                                    * film_drive(rj, ri)
+                                    / h
                             } else if cn.film {
-                                -harmonic(cm.dtheta * di, cn.dtheta * di) * film_drive(ri, rj) / h
+                                -harmonic(cm.dtheta * di, cn.dtheta * cm.d0 * cm.b.exp())
+                                    * film_drive(ri, rj)
+                                    / h
                             } else if ri < WET_THRESHOLD && rj < WET_THRESHOLD {
                                 0.0
                             } else if m == mn {

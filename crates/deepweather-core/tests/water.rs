@@ -459,3 +459,39 @@ fn water_resume_from_checkpoint_is_bit_identical() {
         assert_eq!(resumed.digest(), full.digest(), "{mode}");
     }
 }
+
+/// Rain soaks through the plaster and saturates the surface of the iron pipe behind it (the
+/// precondition of rust, paper §4.3.2), in both transport modes, and no water gets through the
+/// iron into the pipe's hollow.
+#[test]
+fn rain_saturates_iron_pipe_behind_plaster() {
+    for mode in ["particles", "diffusion"] {
+        let t = format!("\"{mode}\"");
+        let mut sim = Simulation::new(
+            scene(
+                "small-wall",
+                &[("simulation.transport", &t), ("simulation.dt", "10.0")],
+            ),
+            0,
+        )
+        .unwrap();
+        for _ in 0..300 {
+            sim.step();
+        }
+        let v = &sim.state.voxels;
+        let iron_sat = (0..v.len())
+            .filter(|&i| v.material[i] == MaterialId::Iron as u8 && v.saturation[i] >= 0.999)
+            .count();
+        assert!(iron_sat > 0, "{mode}: no saturated iron");
+        let lat = &sim.state.lattice;
+        let pipe = sim.layout.pipes[0];
+        let hollow_wet = (0..v.len()).any(|i| {
+            let c = lat.cell_centre(v.cell[i] as usize);
+            let (dy, dz) = (c[1] - pipe.centre[0], c[2] - pipe.centre[1]);
+            v.material[i] == MaterialId::Space as u8
+                && (dy * dy + dz * dz).sqrt() < pipe.inner_radius - sim.scene.patch.h
+                && v.saturation[i] > 0.0
+        });
+        assert!(!hollow_wet, "{mode}: water crossed the iron");
+    }
+}
