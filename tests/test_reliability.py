@@ -112,9 +112,10 @@ def test_corrupted_checkpoint_is_refused(finished):
 def test_checkpoint_of_another_version_is_refused(finished):
     ck = finished / "checkpoint.ckpt"
     data = bytearray(ck.read_bytes())
+    (current,) = struct.unpack("<I", bytes(data[8:12]))
     data[8:12] = struct.pack("<I", 99)
     ck.write_bytes(bytes(data))
-    assert "checkpoint format version 99, this deepweather reads version 1" in _resume_error(finished)
+    assert f"checkpoint format version 99, this deepweather reads version {current}" in _resume_error(finished)
 
 
 def test_checkpoint_of_another_scene_is_refused(finished, tmp_path):
