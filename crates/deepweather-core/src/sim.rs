@@ -155,17 +155,7 @@ impl Simulation {
         path: &str,
         threads: usize,
     ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
-        let mut snap = crate::checkpoint::decode(&scene, bytes, path)?;
-        let materials = scene.material_table();
-        // Parameters derived from the scene are not in the checkpoint: derive them again.
-        let derived = water::setup(&scene, &materials, &snap.state.lattice).map_err(|e| {
-            crate::checkpoint::CheckpointError::Decode {
-                path: path.to_string(),
-                message: e.to_string(),
-            }
-        })?;
-        snap.state.moisture.params = derived.params;
-        snap.state.moisture.tables = derived.tables;
+        let snap = crate::checkpoint::decode(&scene, bytes, path)?;
         let threads = if threads > 0 {
             threads
         } else {
@@ -178,10 +168,17 @@ impl Simulation {
                 path: path.to_string(),
                 message: e.to_string(),
             })?;
+        let materials = scene.material_table();
+        let mut state = snap.state;
+        state.moisture = water::restore(&scene, &materials, &state.lattice, &state.moisture)
+            .map_err(|e| crate::checkpoint::CheckpointError::Decode {
+                path: path.to_string(),
+                message: e.to_string(),
+            })?;
         Ok(Simulation {
             materials,
             scene,
-            state: snap.state,
+            state,
             layout: snap.layout,
             step_index: snap.step_index,
             time_s: snap.time_s,
@@ -550,6 +547,17 @@ fn digest_particles(state: &State) -> u64 {
         digest::words(25, &p.cell),
         digest::words(26, &p.tries.iter().map(|&t| t as u32).collect::<Vec<_>>()),
         digest::bytes(27, &p.flags),
+        state.moisture.next_particle,
+        state.moisture.wet.map_or(u64::MAX, |b| {
+            crate::digest::words(
+                28,
+                &[b.lo, b.hi]
+                    .concat()
+                    .iter()
+                    .map(|&x| x as u32)
+                    .collect::<Vec<_>>(),
+            )
+        }),
     ];
     parts
         .iter()

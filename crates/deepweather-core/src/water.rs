@@ -47,6 +47,9 @@ pub const FILM_SPEED_M_S: f64 = 0.2;
 pub const WET_THRESHOLD: f64 = 1e-4;
 /// `cell_mat` marker of a cell that holds no water (empty, fallen or non-porous).
 const NO_WATER: u8 = u8::MAX;
+/// Continuum: a film (iron) saturates once a porous neighbour holds at least this relative
+/// water content θ_r (a wet plaster wets the metal surface it touches).
+pub const FILM_WETTING: f64 = 0.5;
 /// Largest face-intensity ratio I/R of a rain direction vector (drops nearly horizontal).
 pub const MAX_DRIVING_RATIO: f64 = 20.0;
 
@@ -153,36 +156,59 @@ pub struct WaterCounters {
     pub substeps: u64,
 }
 
-/// Derived water parameters and scratch of a run (not part of the physical state except
-/// `next_particle`, which the digest includes through the particles' ids).
+/// Derived water parameters and scratch of a run. Only `next_particle`, `wet` and the
+/// counters are state (checkpointed); the rest is rebuilt from the scene by [`setup`].
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct MoistureState {
-    /// Per material code: the derived parameters (calibrate.rs). Derived from the scene, not
-    /// checkpointed: rebuilt by [`setup`] on resume.
+    /// Serial number of the next particle.
+    pub next_particle: u64,
+    /// Continuum: wet region (cells with θ_r ≥ `WET_THRESHOLD`).
+    pub wet: Option<CellBox>,
+    /// Counters.
+    pub counters: WaterCounters,
+    /// Per material code: the derived parameters (calibrate.rs).
     #[serde(skip)]
     pub params: Vec<MoistureParams>,
-    /// Per material code: absorption lookup table over s (derived, rebuilt on resume).
+    /// Per material code: absorption lookup table over s.
     #[serde(skip)]
     pub tables: Vec<Vec<f32>>,
     /// Rain weight ∈ [0, 1] of each face column `ix + nx·iy`.
+    #[serde(skip)]
     pub weight: Vec<f32>,
     /// Cumulative weights (for drawing a column).
+    #[serde(skip)]
     pub cdf: Vec<f64>,
     /// Rain area a of Eq. 5, m².
+    #[serde(skip)]
     pub area_m2: f64,
-    /// Serial number of the next particle.
-    pub next_particle: u64,
-    /// Counters.
-    pub counters: WaterCounters,
-    /// Continuum: wet region (cells with θ_r ≥ `WET_THRESHOLD`).
-    pub wet: Option<CellBox>,
+    #[serde(skip)]
     cur: Vec<f64>,
+    #[serde(skip)]
     next: Vec<f64>,
+    #[serde(skip)]
     ex: Vec<f64>,
+    #[serde(skip)]
     cell_mat: Vec<u8>,
+    #[serde(skip)]
     landing: Vec<u32>,
+    #[serde(skip)]
     exposed: Vec<u32>,
+    #[serde(skip)]
     geometry_key: Option<(usize, u64, u64)>,
+}
+
+/// Rebuilds the water setup of a resumed run, keeping the state parts of `saved`.
+pub fn restore(
+    scene: &Scene,
+    materials: &MaterialTable,
+    lattice: &Lattice,
+    saved: &MoistureState,
+) -> Result<MoistureState, SceneError> {
+    let mut m = setup(scene, materials, lattice)?;
+    m.next_particle = saved.next_particle;
+    m.wet = saved.wet;
+    m.counters = saved.counters;
+    Ok(m)
 }
 
 /// Builds the water setup of a run: derived material parameters and the rain area (loading
@@ -197,7 +223,22 @@ pub fn setup(
         .iter()
         .map(|&m| derive(materials.get(m), h))
         .collect();
-    let tables = params.iter().map(|p| p.walk.curve.table()).collect();
+    // A film (iron) or a cavity (space, porosity 1) takes any particle until it is full: a
+    // film forms on the first water, free water pools in a hollow; porous materials use
+    // their fitted curve.
+    let tables = MaterialId::ALL
+        .iter()
+        .zip(&params)
+        .map(|(&m, p)| {
+            if p.film || materials.get(m).porosity >= 0.999 {
+                let mut t = vec![1.0f32; ABSORPTION_TABLE];
+                t[ABSORPTION_TABLE - 1] = 0.0;
+                t
+            } else {
+                p.walk.curve.table()
+            }
+        })
+        .collect();
     let weight = rain_weights(&scene.rain, lattice)?;
     let mut cdf = Vec::with_capacity(weight.len());
     let mut acc = 0.0;
@@ -699,8 +740,9 @@ fn advance(
             let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
             let mut nbv = [usize::MAX; 6];
             let mut total = 0.0;
+            let nbs = face_neighbours(lat, c);
             for k in 0..6 {
-                let Some(n) = lat.neighbour(c, k) else {
+                let Some(n) = nbs[k] else {
                     continue;
                 };
                 match walk.voxel_at(n) {
@@ -757,7 +799,7 @@ fn advance(
                         continue;
                     }
                     // Leaves into the empty cell as a film flow, under gravity.
-                    let n = lat.neighbour(c, k).expect("open neighbour");
+                    let n = nbs[k].expect("open neighbour");
                     let cc = lat.cell_centre(c);
                     let nc = lat.cell_centre(n);
                     let o = OFFSETS[k];
@@ -780,7 +822,7 @@ fn advance(
                     }
                 }
                 _ => {
-                    let n = lat.neighbour(c, k).expect("porous neighbour");
+                    let n = nbs[k].expect("porous neighbour");
                     let w = nbv[k];
                     ps.cell[i] = n as u32;
                     let mw = walk.material[w] as usize;
@@ -799,6 +841,21 @@ fn advance(
             return Fate::Alive;
         }
     }
+}
+
+/// The 6 face neighbours of `cell` in `lattice::OFFSETS` order (None outside the lattice).
+#[inline]
+fn face_neighbours(lat: &Lattice, cell: usize) -> [Option<usize>; 6] {
+    let (ix, iy, kz) = lat.coords(cell);
+    let (nx, plane) = (lat.nx, lat.nx * lat.ny);
+    [
+        (ix + 1 < lat.nx).then(|| cell + 1),
+        (ix > 0).then(|| cell - 1),
+        (iy + 1 < lat.ny).then(|| cell + nx),
+        (iy > 0).then(|| cell - nx),
+        (kz + 1 < lat.nk()).then(|| cell + plane),
+        (kz > 0).then(|| cell - plane),
+    ]
 }
 
 /// A particle blocked in an empty cell slides down: returns false when the cell below is
@@ -864,6 +921,13 @@ impl Cont {
     fn r_of(&self, s: f32) -> f64 {
         (s as f64 * self.theta_s - self.theta_i) / self.dtheta
     }
+}
+
+/// Drive of the uptake of a film cell at θ_r = `r_film` from a porous neighbour at `r_p`: the
+/// film is in equilibrium at θ_r = min(1, r_p / `FILM_WETTING`), and only takes water up.
+#[inline]
+fn film_drive(r_p: f64, r_film: f64) -> f64 {
+    ((r_p / FILM_WETTING).min(1.0) - r_film).max(0.0)
 }
 
 #[inline]
@@ -938,6 +1002,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             None
         }
     };
+    let moisture_landing = &moisture.landing;
     // Loads θ_r from the f32 saturation for every cell of `b` (grown by one) not yet loaded.
     let mut loaded: Option<CellBox> = None;
     let mut d_max = 0.0f64;
@@ -965,7 +1030,10 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                         let cm = &cont[m];
                         cur[c] = cm.r_of(voxels.saturation[v]);
                         cell_mat[c] = m as u8;
-                        if !cm.film {
+                        // Stability bound from the cells that can change fast: wet ones and
+                        // rain cells (a dry cell's own D is below D_s·e^{−B·(1−10⁻⁴)}).
+                        let rained = raining && moisture_landing[ix + nx * iy] == kz as u32;
+                        if !cm.film && (cur[c] >= WET_THRESHOLD || rained) {
                             *d_max = d_max.max(cm.d(1.0));
                         }
                     }
@@ -984,6 +1052,19 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
 
     let landing = &moisture.landing;
     let weight = &moisture.weight;
+    let mut landing_d_max = 0.0f64;
+    if raining {
+        for (col, &kz) in landing.iter().enumerate() {
+            if kz != u32::MAX {
+                let c = col + plane * kz as usize;
+                if let Some((_, m)) = porous_at(c) {
+                    if !cont[m].film {
+                        landing_d_max = landing_d_max.max(cont[m].d(1.0));
+                    }
+                }
+            }
+        }
+    }
     let mut t = 0.0;
     let mut accepted_l = 0.0;
     let mut wet = moisture.wet;
@@ -1022,7 +1103,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         let cur = &moisture.cur;
         let ex = &moisture.ex;
         let cmat = &moisture.cell_mat;
-        let results: Vec<(f64, f64, Option<CellBox>)> = moisture
+        let results: Vec<(f64, f64, Option<CellBox>, f64)> = moisture
             .next
             .par_chunks_mut(plane)
             .enumerate()
@@ -1031,6 +1112,7 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                 let mut acc = 0.0;
                 let mut off = 0.0;
                 let mut wb: Option<CellBox> = None;
+                let mut dm = 0.0f64;
                 for iy in r.lo[1]..r.hi[1] {
                     for ix in r.lo[0]..r.hi[0] {
                         let c = ix + nx * (iy + ny * kz);
@@ -1063,10 +1145,15 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                             flux += if cm.film && cn.film {
                                 0.0
                             } else if cm.film {
+                                // c is a film, n its porous neighbour.
                                 let dn = cn.d0 * ex[n];
-                                harmonic(cn.dtheta * dn, cm.dtheta * dn) * (rj - ri).max(0.0) / h
+                                harmonic(cn.dtheta * dn, cm.dtheta * cn.d0 * cn.b.exp())
+                                    * film_drive(rj, ri)
+                                    / h
                             } else if cn.film {
-                                -harmonic(cm.dtheta * di, cn.dtheta * di) * (ri - rj).max(0.0) / h
+                                -harmonic(cm.dtheta * di, cn.dtheta * cm.d0 * cm.b.exp())
+                                    * film_drive(ri, rj)
+                                    / h
                             } else if ri < WET_THRESHOLD && rj < WET_THRESHOLD {
                                 0.0
                             } else if m == mn {
@@ -1093,14 +1180,19 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                         slab[ix + nx * iy] = rn;
                         if rn >= WET_THRESHOLD {
                             wb = CellBox::union(wb, Some(CellBox::of(ix, iy, kz)));
+                            if !cm.film {
+                                dm = dm.max(cm.d0 * cm.b.exp());
+                            }
                         }
                     }
                 }
-                (acc, off, wb)
+                (acc, off, wb, dm)
             })
             .collect();
         let mut new_wet = None;
-        for (acc, off, wb) in results {
+        d_max = landing_d_max;
+        for (acc, off, wb, dm) in results {
+            d_max = d_max.max(dm);
             accepted_l += acc;
             water.rain_in_l += off;
             water.runoff_l += off - acc;

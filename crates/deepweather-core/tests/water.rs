@@ -77,6 +77,10 @@ fn continuum_sorptivity_within_2_percent_for_b_6_7_8() {
             p.sorptivity_mm_min05
         );
         assert!(r2 > 0.999, "B={b}: R² {r2}");
+        eprintln!(
+            "B={b}: continuum S {:.5} mm/min^½ (R² {r2:.6})",
+            s_fit / MM_MIN05
+        );
         assert!(run.max_err < 1e-9, "balance {}", run.max_err);
     }
 }
@@ -154,6 +158,7 @@ fn ponding_time_near_s2_over_2q2() {
     }
     let tp = ponded_at.expect("the surface ponds");
     let ratio = tp / t_p;
+    eprintln!("ponding: t_p = {tp} s, S²/(2q²) = {t_p} s, ratio {ratio:.3}");
     assert!((0.6..1.4).contains(&ratio), "t_p {tp} s vs {t_p} s");
 }
 
@@ -426,4 +431,67 @@ fn rain_reaches_material_behind_fallen_plaster() {
     let brick = brick_water_l(&sim);
     assert!(brick > 0.5 * sim.state.water.rain_in_l, "brick {brick}");
     assert!(sim.water_residual_l().abs() <= 1e-9 * sim.state.water.rain_in_l);
+}
+
+/// A run resumed from a checkpoint continues bit for bit, particles in flight and the
+/// continuum's wet region included.
+#[test]
+fn water_resume_from_checkpoint_is_bit_identical() {
+    for mode in ["particles", "diffusion"] {
+        let t = format!("\"{mode}\"");
+        let s = scene(
+            "small-wall",
+            &[("simulation.transport", &t), ("simulation.dt", "10.0")],
+        );
+        let mut full = Simulation::new(s.clone(), 1).unwrap();
+        let mut part = Simulation::new(s.clone(), 1).unwrap();
+        for _ in 0..30 {
+            full.step();
+        }
+        for _ in 0..12 {
+            part.step();
+        }
+        let bytes = part.checkpoint_bytes();
+        let mut resumed = Simulation::from_checkpoint(s, &bytes, "mem", 2).unwrap();
+        for _ in 12..30 {
+            resumed.step();
+        }
+        assert_eq!(resumed.digest(), full.digest(), "{mode}");
+    }
+}
+
+/// Rain soaks through the plaster and saturates the surface of the iron pipe behind it (the
+/// precondition of rust, paper §4.3.2), in both transport modes, and no water gets through the
+/// iron into the pipe's hollow.
+#[test]
+fn rain_saturates_iron_pipe_behind_plaster() {
+    for mode in ["particles", "diffusion"] {
+        let t = format!("\"{mode}\"");
+        let mut sim = Simulation::new(
+            scene(
+                "small-wall",
+                &[("simulation.transport", &t), ("simulation.dt", "10.0")],
+            ),
+            0,
+        )
+        .unwrap();
+        for _ in 0..300 {
+            sim.step();
+        }
+        let v = &sim.state.voxels;
+        let iron_sat = (0..v.len())
+            .filter(|&i| v.material[i] == MaterialId::Iron as u8 && v.saturation[i] >= 0.999)
+            .count();
+        assert!(iron_sat > 0, "{mode}: no saturated iron");
+        let lat = &sim.state.lattice;
+        let pipe = sim.layout.pipes[0];
+        let hollow_wet = (0..v.len()).any(|i| {
+            let c = lat.cell_centre(v.cell[i] as usize);
+            let (dy, dz) = (c[1] - pipe.centre[0], c[2] - pipe.centre[1]);
+            v.material[i] == MaterialId::Space as u8
+                && (dy * dy + dz * dz).sqrt() < pipe.inner_radius - sim.scene.patch.h
+                && v.saturation[i] > 0.0
+        });
+        assert!(!hollow_wet, "{mode}: water crossed the iron");
+    }
 }

@@ -1,5 +1,17 @@
+//! Water-stage benchmark on the `standard-wall` preset: runs N steps in one transport mode and
+//! prints the water ledger, the iron voxels saturated so far, and the rates the issue asks for
+//! (particles processed and continuum cell updates per second of the water stage and per CPU
+//! second).
+//!
+//! `cargo run --release --example water_bench -- [particles|diffusion] [STEPS] [DT_S]`
+
 use deepweather_core::{preset, Scene, Simulation};
 use std::time::Instant;
+fn cpu_s() -> f64 {
+    let t = std::fs::read_to_string("/proc/self/stat").unwrap();
+    let f: Vec<&str> = t.rsplit(')').next().unwrap().split_whitespace().collect();
+    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+}
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).cloned().unwrap_or("particles".into());
@@ -12,11 +24,17 @@ fn main() {
     let scene = Scene::from_toml_str(preset("standard-wall").unwrap(), &o).unwrap();
     let mut sim = Simulation::new(scene, 0).unwrap();
     let t0 = Instant::now();
+    let c0 = cpu_s();
     let mut water_s = 0.0;
     for i in 0..steps {
         sim.step();
         water_s += sim.times.last[0].as_secs_f64();
         if (i + 1) % (steps / 10).max(1) == 0 {
+            let v = &sim.state.voxels;
+            let sat_iron = (0..v.len())
+                .filter(|&j| v.material[j] == 5 && v.saturation[j] >= 0.999)
+                .count();
+            println!("  iron saturated: {sat_iron}");
             let st = sim.stats();
             let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
             let c = sim.state.moisture.counters;
@@ -25,6 +43,13 @@ fn main() {
         }
     }
     let c = sim.state.moisture.counters;
+    let cpu = cpu_s() - c0;
+    println!(
+        "cpu {cpu:.1}s: particles/cpu-s {:.3e} hops/cpu-s {:.3e} cells/cpu-s {:.3e}",
+        c.particles_processed as f64 / cpu,
+        c.hops as f64 / cpu,
+        c.cell_updates as f64 / cpu
+    );
     println!(
         "total {:?}, water stage {:.3}s; particles/s {:.3e} hops/s {:.3e} cell updates/s {:.3e}",
         t0.elapsed(),
