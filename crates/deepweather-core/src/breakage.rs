@@ -2,11 +2,15 @@
 //! point is placed at each of its ends (paper §4.2 and §4.3.4 (i)–(ii), DESIGN §7–§8).
 //!
 //! Only springs with an end that the solver moved this step can have changed their strain,
-//! so only those are checked. A spring breaks in tension when (|d| − L)/L > ε_b of its pair
+//! so only those are checked. A spring is overloaded in tension when (|d| − L)/L > ε_b of its pair
 //! (f_t/E within a material, the weaker side's times `interface_strength_ratio` across an
 //! interface, × `frost_damage_factor` at frost-damaged voxels). Springs do not break in
 //! compression: the compressive strength of these materials is about ten times the tensile
 //! one, and the compression a swelling product causes is what pushes material away.
+//! An overloaded spring breaks in this step when it is the most overloaded spring at one of
+//! its two ends (ratio strain/ε_b); the others wait for the next relaxation. This is the
+//! local form of sequential lattice fracture (break the critical spring, re-equilibrate):
+//! it localises cracks instead of smearing damage over everything overloaded at once.
 //!
 //! Crack points sit at the positions the two ends have when the spring breaks, and stay
 //! there (paper: "crack points have fixed positions in space"). A voxel carries at most one
@@ -46,7 +50,24 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let touch = &solver.touch;
     let rs = &solver.rest_scale;
     let vx = &*voxels;
+    // Overload ratio strain/ε_b of a spring, and the largest over a voxel's springs.
+    let ratio = |v: usize, w: usize, k: usize| -> f32 {
+        let (_, eps_b) = pairs.pair(vx, v, w);
+        strain(vx, rs, h, v, w, k) / eps_b
+    };
+    let max_ratio = |v: usize| -> f32 {
+        let mut m = f32::NEG_INFINITY;
+        for k in 0..NEIGHBOURS {
+            if let Some(w) = partner(lattice, vx, &stride, v, k) {
+                m = m.max(ratio(v, w, k));
+            }
+        }
+        m
+    };
     // Each spring once: from its touched end with the lower id (or its only touched end).
+    // A spring breaks when it is overloaded and the most overloaded spring at one of its
+    // ends (the local-maximum rule of sequential lattice fracture: cracks advance one
+    // spring per voxel per step and localise instead of smearing damage).
     let found: Vec<Vec<(u32, u8)>> = solver
         .touched
         .par_iter()
@@ -54,6 +75,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         .map(|&v| {
             let v = v as usize;
             let mut out = Vec::new();
+            let mut mv = None;
             for k in 0..NEIGHBOURS {
                 let Some(w) = partner(lattice, vx, &stride, v, k) else {
                     continue;
@@ -61,10 +83,12 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 if touch[w] == step_stamp && w < v {
                     continue;
                 }
-                let (_, eps_b) = pairs.pair(vx, v, w);
-                let e = strain(vx, rs, h, v, w, k);
-                if e > eps_b {
-                    out.push((v as u32, k as u8));
+                let r = ratio(v, w, k);
+                if r > 1.0 {
+                    let m = *mv.get_or_insert_with(|| max_ratio(v));
+                    if r >= m || r >= max_ratio(w) {
+                        out.push((v as u32, k as u8));
+                    }
                 }
             }
             out

@@ -87,6 +87,16 @@ fn rust_product_volume(sim: &Simulation) -> f64 {
         .sum()
 }
 
+/// Rust volume produced beyond the iron it replaced, Σ(g − 1)·h³ over rust in the wall, L.
+fn rust_growth_l(sim: &Simulation) -> f64 {
+    let v = &sim.state.voxels;
+    let vol_l = sim.scene.patch.h.powi(3) * 1000.0;
+    (0..v.len())
+        .filter(|&i| v.in_wall(i) && v.material[i] == MaterialId::Rust as u8)
+        .map(|i| (v.growth[i] as f64 - 1.0) * vol_l)
+        .sum()
+}
+
 /// Lattice springs (a, b, intact) keyed by home cells.
 fn spring_cells(sim: &Simulation) -> Vec<(u32, u32, bool)> {
     let (a, b, intact) = sim.springs();
@@ -341,14 +351,18 @@ fn standard_wall_ten_thousand_steps_stay_finite() {
     assert_eq!(s.nonfinite_reports().0, 0);
 }
 
-/// Thicker cover delays cracking: the rust volume at the moment the first crack reaches the
-/// exterior face grows with the plaster cover over the pipe (the trend measured for
+/// Thicker cover delays cracking: the rust volume produced (beyond the iron it replaced) at the
+/// moment the first crack reaches the exterior face grows with the plaster cover over the pipe (the trend measured for
 /// reinforced concrete, where the critical corrosion grows with cover / bar diameter).
 #[test]
 fn thicker_cover_delays_surface_cracking() {
     let mut at_crack = Vec::new();
     for cover in [0.01, 0.02, 0.03] {
-        let mut s = sim(&pipe_scene(cover, ""), &[], 0);
+        let mut s = sim(
+            &pipe_scene(cover, ""),
+            &[("simulation.time_acceleration", "5e5")],
+            0,
+        );
         let h = s.scene.patch.h as f32;
         let mut found = None;
         for _ in 0..400 {
@@ -356,13 +370,15 @@ fn thicker_cover_delays_surface_cracking() {
             s.step();
             let surface = s.state.cracks.points.iter().any(|p| p[2] < h);
             if surface {
-                found = Some(stat(&s, "rust_volume_l") - 0.0);
+                found = Some(rust_growth_l(&s));
                 break;
             }
         }
         at_crack.push(found.unwrap_or_else(|| panic!("cover {cover}: no surface crack")));
     }
-    println!("rust volume (L) at the first surface crack for covers 10/20/30 mm: {at_crack:?}");
+    println!(
+        "rust growth volume (L) at the first surface crack for covers 10/20/30 mm: {at_crack:?}"
+    );
     assert!(
         at_crack[0] < at_crack[1] && at_crack[1] < at_crack[2],
         "rust volume at first surface crack {at_crack:?}"
@@ -410,6 +426,10 @@ fn symmetric_scene_gives_symmetric_damage() {
         .iter()
         .filter(|(a, b)| side(*a) + side(*b) > 0.0)
         .count() as f64;
+    println!(
+        "{} broken, mirror-twin fraction {frac:.3}, left {left} right {right}",
+        broken.len()
+    );
     assert!(
         frac >= 0.85,
         "only {frac:.3} of broken springs have a broken mirror twin"
@@ -563,10 +583,128 @@ ice_lens_rate_per_h = 30.0
             .filter(|&i| v.flags[i] & FALLEN != 0 && v.material[i] == m as u8)
             .count()
     };
+    let plaster_total = (0..v.len())
+        .filter(|&i| v.material[i] == MaterialId::LimePlaster as u8)
+        .count();
+    println!(
+        "ice {:.4} L, frost damaged {}, fallen plaster {} of {plaster_total}, fallen brick {}, steps {}",
+        stat(&s, "ice_volume_l"),
+        s.state.reactions.frost_damaged,
+        fallen_of(MaterialId::LimePlaster),
+        fallen_of(MaterialId::Brick),
+        s.step_index
+    );
     assert!(
         fallen_of(MaterialId::LimePlaster) > 50,
         "render fell: {}",
         fallen_of(MaterialId::LimePlaster)
     );
     assert_eq!(fallen_of(MaterialId::Brick), 0, "bricks stay");
+}
+
+/// Runs preset `name` for its default number of steps with its iron kept saturated (as the
+/// water stage would once rain reaches the pipe) and prints what happens when: the first
+/// crack, the first fall, fallen volume, exposed rust, and per-stage times. A report, not a
+/// check: `cargo test --release -p deepweather-core --test mechanics preset_report -- --ignored --nocapture`.
+fn preset_report(name: &str, every: u64) {
+    let mut s = sim(preset(name).unwrap(), &[], 0);
+    let steps = s.scene.simulation.steps;
+    let vol_l = s.scene.patch.h.powi(3) * 1000.0;
+    println!(
+        "{name}: {} voxels, {steps} steps of {} s, time acceleration {:.0e} ({:.1} years of corrosion)",
+        s.state.voxels.len(),
+        s.scene.simulation.dt,
+        s.scene.simulation.time_acceleration,
+        steps as f64 * s.scene.simulation.dt * s.scene.simulation.time_acceleration / 3.156e7
+    );
+    let (mut crack, mut fall, mut exposed) = (None, None, None);
+    let mut total = [0.0f64; 9];
+    let t0 = std::time::Instant::now();
+    for step in 0..steps {
+        wet_pipe(&mut s, 0.0, 10.0);
+        s.step();
+        for (i, d) in s.times.last.iter().enumerate() {
+            total[i] += d.as_secs_f64() * 1e3;
+        }
+        if crack.is_none() && stat(&s, "cracks") > 0.0 {
+            crack = Some(step);
+        }
+        if fall.is_none() && stat(&s, "fallen_voxels") > 0.0 {
+            fall = Some(step);
+        }
+        if exposed.is_none() && fall.is_some() && stat(&s, "rust_exposed_voxels") > 0.0 {
+            exposed = Some(step);
+        }
+        if step % every == 0 || step + 1 == steps {
+            println!(
+                "step {step:5}: rust {:.3} L, broken {}, cracks {}, loose {}, fallen {} ({:.3} L), created {}, rust exposed {}, max disp {:.2e} m, sweeps {}, updates {}; ms {:?}",
+                stat(&s, "rust_volume_l"),
+                stat(&s, "springs_broken"),
+                stat(&s, "cracks"),
+                stat(&s, "loose_voxels"),
+                stat(&s, "fallen_voxels"),
+                stat(&s, "fallen_voxels") * vol_l,
+                stat(&s, "created_voxels"),
+                stat(&s, "rust_exposed_voxels"),
+                stat(&s, "max_displacement_m"),
+                s.state.solver.last_sweeps,
+                s.state.solver.last_updates,
+                s.times.last.iter().map(|d| (d.as_secs_f64() * 1e4).round() / 10.0).collect::<Vec<_>>()
+            );
+        }
+    }
+    println!(
+        "{name}: first crack step {crack:?}, first fall {fall:?}, rust exposed {exposed:?}; wall {:.1} s; mean ms per stage {:?}",
+        t0.elapsed().as_secs_f64(),
+        total.iter().map(|t| (t / steps as f64 * 10.0).round() / 10.0).collect::<Vec<_>>()
+    );
+}
+
+/// Report for the `rust-pipe` preset (see [`preset_report`]).
+#[test]
+#[ignore]
+fn preset_report_rust_pipe() {
+    preset_report("rust-pipe", 100);
+}
+
+/// Report for the `standard-wall` preset (see [`preset_report`]).
+#[test]
+#[ignore]
+fn preset_report_standard_wall() {
+    preset_report("standard-wall", 50);
+}
+
+#[test]
+#[ignore]
+fn explore_damage() {
+    let acc = std::env::var("ACC").unwrap_or("1e7".into());
+    let n: u64 = std::env::var("N").map(|x| x.parse().unwrap()).unwrap_or(60);
+    let ov = std::env::var("OV").unwrap_or_default();
+    let mut o: Vec<(&str, &str)> = vec![("simulation.time_acceleration", &acc)];
+    for kv in ov.split(',').filter(|x| !x.is_empty()) {
+        let (k, v) = kv.split_once('=').unwrap();
+        o.push((k, v));
+    }
+    let mut s = sim(&pipe_scene(0.01, ""), &o, 0);
+    for step in 0..n {
+        wet_pipe(&mut s, 0.045, 0.105);
+        s.step();
+        if step % (n / 12) == 0 {
+            println!(
+                "step {step}: broken {} crossing {} points {} cracks {} loose {} fallen {} pieces {} maxd {:.2e} updates {}",
+                s.state.events.springs_broken,
+                s.state.cracks.crossing_broken,
+                s.state.cracks.points.len(),
+                s.state.cracks.count,
+                stat(&s, "loose_voxels"),
+                stat(&s, "fallen_voxels"),
+                s.fallen_pieces().len(),
+                stat(&s, "max_displacement_m"),
+                s.state.solver.last_updates
+            );
+        }
+    }
+    let mut sizes: Vec<usize> = s.fallen_pieces().iter().map(|p| p.voxels.len()).collect();
+    sizes.sort_unstable();
+    println!("fallen piece sizes {:?}", sizes);
 }
