@@ -4,15 +4,18 @@
 //! A loose piece (a component found by [`crate::connectivity`]) falls when, for each of its
 //! voxels, every lattice cell between it and the front of the lattice along −z (the outward
 //! normal) is `EMPTY`, holds a fallen voxel, or holds a voxel of the piece itself. A piece
-//! that is still blocked stays loose and is checked again every step (what blocks it may fall
-//! later). A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
+//! wrapped around an obstacle (e.g. a shell of cover around a pipe) breaks off at it: the
+//! voxels with clear access fall, their springs to the blocked rest break, and the rest stays
+//! loose. A piece with no clear voxel stays loose and is checked again every step (what
+//! blocks it may fall later). A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
 //! removed from the arrays), leave the occupancy lattice, drop their springs (all of which
 //! joined voxels of the piece), and the piece is recorded with the step and time it fell.
 //! After falls the `EXPOSED` flags are refreshed, so what was beneath meets rain and air.
 
 use crate::generator::mark_exposed;
-use crate::lattice::EMPTY;
+use crate::lattice::{EMPTY, NEIGHBOURS};
 use crate::sim::StepContext;
+use crate::springs::{partner, strides};
 use crate::state::State;
 use crate::voxel::{FALLEN, LOOSE};
 
@@ -52,6 +55,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         ..
     } = state;
     solver.sync(voxels);
+    let stride = strides(lattice);
     let mut any = false;
     let loose = std::mem::take(&mut pieces.loose);
     let mut still = Vec::new();
@@ -60,7 +64,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         for &v in &piece {
             solver.stamp[v as usize] = epoch;
         }
-        let clear = piece.iter().all(|&v| {
+        let is_clear = |v: u32| {
             let (ix, iy, kz) = lattice.coords(voxels.cell[v as usize] as usize);
             (0..kz).all(|z| {
                 let w = lattice.occupancy[lattice.index(ix, iy, z)];
@@ -68,11 +72,34 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     || voxels.flags[w as usize] & FALLEN != 0
                     || solver.stamp[w as usize] == epoch
             })
-        });
-        if !clear {
+        };
+        let (clear, blocked): (Vec<u32>, Vec<u32>) = piece.iter().partition(|&&v| is_clear(v));
+        if clear.is_empty() {
             still.push(piece);
             continue;
         }
+        // A piece wrapped around an obstacle breaks off at it: the part with clear access
+        // falls, the part behind the obstacle stays loose.
+        let piece = if blocked.is_empty() {
+            piece
+        } else {
+            let epoch2 = solver.next_epoch();
+            for &v in &clear {
+                solver.stamp[v as usize] = epoch2;
+            }
+            for &v in &blocked {
+                for k in 0..NEIGHBOURS {
+                    if let Some(w) = partner(lattice, voxels, &stride, v as usize, k) {
+                        if solver.stamp[w] == epoch2 {
+                            voxels.break_spring(lattice, v, k);
+                            events.springs_broken += 1;
+                        }
+                    }
+                }
+            }
+            still.push(blocked);
+            clear
+        };
         for &v in &piece {
             let vi = v as usize;
             voxels.flags[vi] = (voxels.flags[vi] | FALLEN) & !LOOSE;

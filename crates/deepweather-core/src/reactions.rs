@@ -122,6 +122,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         / h;
     for &v in &rs.products {
         let v = v as usize;
+        if !vx.saturation[v].is_finite() {
+            solver.report_nonfinite("reactions", ctx.step, v as u32);
+            vx.saturation[v] = 0.0;
+            continue;
+        }
         if vx.material[v] != MaterialId::Rust as u8
             || vx.energy[v] <= 0.0
             || !live(vx.flags[v])
@@ -147,8 +152,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
 
     // Saturated iron starts to corrode.
     let mut converted = Vec::new();
+    let mut bad = Vec::new();
     rs.iron.retain(|&v| {
         let vi = v as usize;
+        if !vx.saturation[vi].is_finite() {
+            bad.push(v);
+            return true;
+        }
         if vx.material[vi] != MaterialId::Iron as u8 || vx.flags[vi] & FALLEN != 0 {
             return false;
         }
@@ -158,6 +168,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         }
         true
     });
+    for &v in &bad {
+        // A non-finite saturation (from upstream) is reported and quarantined as dry.
+        solver.report_nonfinite("reactions", ctx.step, v);
+        vx.saturation[v as usize] = 0.0;
+    }
     for &v in &converted {
         let vi = v as usize;
         vx.material[vi] = MaterialId::Rust as u8;

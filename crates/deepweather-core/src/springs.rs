@@ -338,7 +338,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let stride = strides(lattice);
     let h = lattice.h as f32;
     let g = mp.gravity_m_s2 as f32;
-    let tol = mp.tolerance_m as f32;
+    // Positions are f32 in patch coordinates, so they resolve ~ε·extent (6e-8 m at 0.9 m):
+    // below that, updates are rounding noise and would keep the whole wall active.
+    let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
+    let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
 
     // The first step: every movable voxel is checked once (gravity and any initial growth).

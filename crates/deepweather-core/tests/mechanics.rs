@@ -440,8 +440,9 @@ fn symmetric_scene_gives_symmetric_damage() {
     );
 }
 
-/// Joints before units: brickwork loaded by a swelling product in a mortar bed joint opens at
-/// the brick–mortar interfaces (bond strength ≈ half the weaker side's, and 10× softer springs,
+/// Joints before units: brickwork slowly loaded (quasi-statically: the eigenstrain added per
+/// step is a tenth of the brick's break strain) by a swelling product in a mortar bed joint
+/// opens at the brick–mortar interfaces (bond strength ≈ half the weaker side's, and 10× softer springs,
 /// paper §4.3.3) before any spring inside a brick breaks.
 #[test]
 fn joints_break_before_bricks() {
@@ -475,13 +476,13 @@ duration_h = 1000.0
 rain_mm_h = 0.0
 
 [simulation]
-time_acceleration = 1.0e7
+time_acceleration = 2.0e5
 "#;
     let mut s = sim(text, &[], 0);
     let brick = MaterialId::Brick as u8;
     let mut first: Option<(usize, usize)> = None;
     let mut before = spring_cells(&s);
-    for _ in 0..60 {
+    for _ in 0..300 {
         wet_pipe(&mut s, 0.0, 1.0);
         s.step();
         let after = spring_cells(&s);
@@ -503,6 +504,7 @@ time_acceleration = 1.0e7
         }
         if iface + units > 0 && first.is_none() {
             first = Some((iface, units));
+            break;
         }
         before = after;
     }
@@ -602,13 +604,17 @@ ice_lens_rate_per_h = 30.0
     assert_eq!(fallen_of(MaterialId::Brick), 0, "bricks stay");
 }
 
-/// Runs preset `name` for its default number of steps with its iron kept saturated (as the
-/// water stage would once rain reaches the pipe) and prints what happens when: the first
+/// Runs preset `name` for its default number of steps with its iron in the face rectangle
+/// `wet` = [x0, y0, x1, y1] (m) kept saturated (as the water stage would where rain reaches
+/// the pipe) and prints what happens when: the first
 /// crack, the first fall, fallen volume, exposed rust, and per-stage times. A report, not a
-/// check: `cargo test --release -p deepweather-core --test mechanics preset_report -- --ignored --nocapture`.
-fn preset_report(name: &str, every: u64) {
+/// check: `cargo test --release -p deepweather-core --test mechanics preset_report -- --ignored --nocapture`
+/// (`PRESET_STEPS=N` runs fewer steps).
+fn preset_report(name: &str, every: u64, wet: [f32; 4]) {
     let mut s = sim(preset(name).unwrap(), &[], 0);
-    let steps = s.scene.simulation.steps;
+    let steps = std::env::var("PRESET_STEPS")
+        .map(|x| x.parse().expect("PRESET_STEPS"))
+        .unwrap_or(s.scene.simulation.steps);
     let vol_l = s.scene.patch.h.powi(3) * 1000.0;
     println!(
         "{name}: {} voxels, {steps} steps of {} s, time acceleration {:.0e} ({:.1} years of corrosion)",
@@ -621,7 +627,21 @@ fn preset_report(name: &str, every: u64) {
     let mut total = [0.0f64; 9];
     let t0 = std::time::Instant::now();
     for step in 0..steps {
-        wet_pipe(&mut s, 0.0, 10.0);
+        {
+            let v = &mut s.state.voxels;
+            for i in 0..v.len() {
+                let m = v.material[i];
+                let p = v.pos[i];
+                if (m == MaterialId::Iron as u8 || m == MaterialId::Rust as u8)
+                    && p[0] >= wet[0]
+                    && p[0] <= wet[2]
+                    && p[1] >= wet[1]
+                    && p[1] <= wet[3]
+                {
+                    v.saturation[i] = 1.0;
+                }
+            }
+        }
         s.step();
         for (i, d) in s.times.last.iter().enumerate() {
             total[i] += d.as_secs_f64() * 1e3;
@@ -664,14 +684,14 @@ fn preset_report(name: &str, every: u64) {
 #[test]
 #[ignore]
 fn preset_report_rust_pipe() {
-    preset_report("rust-pipe", 100);
+    preset_report("rust-pipe", 100, [0.0, 0.1, 0.4, 0.3]);
 }
 
 /// Report for the `standard-wall` preset (see [`preset_report`]).
 #[test]
 #[ignore]
 fn preset_report_standard_wall() {
-    preset_report("standard-wall", 50);
+    preset_report("standard-wall", 50, [0.3, 0.0, 0.6, 0.9]);
 }
 
 #[test]
@@ -707,4 +727,26 @@ fn explore_damage() {
     let mut sizes: Vec<usize> = s.fallen_pieces().iter().map(|p| p.voxels.len()).collect();
     sizes.sort_unstable();
     println!("fallen piece sizes {:?}", sizes);
+}
+
+/// Non-finite values are caught and reported with their stage and voxel, never spread: a NaN
+/// saturation handed to the reactions (as a faulty upstream stage might) is reported and the
+/// voxel treated as dry; every position stays finite.
+#[test]
+fn nonfinite_saturation_is_reported_not_spread() {
+    let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
+    let v = &s.state.voxels;
+    let iron = (0..v.len())
+        .find(|&i| v.material[i] == MaterialId::Iron as u8)
+        .unwrap();
+    s.state.voxels.saturation[iron] = f32::NAN;
+    for _ in 0..5 {
+        s.step();
+    }
+    let (n, reports) = s.nonfinite_reports();
+    assert!(n >= 1);
+    assert_eq!(reports[0].stage, "reactions");
+    assert_eq!(reports[0].voxel as usize, iron);
+    assert!(s.state.voxels.saturation.iter().all(|x| x.is_finite()));
+    assert!(s.state.voxels.pos.iter().flatten().all(|x| x.is_finite()));
 }
