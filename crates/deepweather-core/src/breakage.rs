@@ -25,8 +25,11 @@ use crate::state::State;
 
 /// Runs the breakage stage for one step.
 pub fn run(state: &mut State, ctx: &StepContext) {
-    state.events.broken_this_step = 0;
-    state.solver.broken_ends.clear();
+    // Springs debonded earlier in the step (rust's host bonds) count as broken in it.
+    let debonded = std::mem::take(&mut state.solver.debonded);
+    state.events.broken_this_step = debonded;
+    state.events.springs_broken += debonded;
+    state.solver.broken_ends = std::mem::take(&mut state.solver.debonded_ends);
     let State {
         lattice,
         voxels,

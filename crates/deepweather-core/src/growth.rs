@@ -114,6 +114,9 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         };
         voxels.growth[child as usize] = 1.0;
         voxels.energy[child as usize] = e_child;
+        if product == MaterialId::Rust {
+            crate::springs::debond_rust(lattice, voxels, solver, child);
+        }
         new_products.push(child);
         solver.grown.push(v);
         solver.grown.push(child);

@@ -12,7 +12,8 @@
 //!   penetration rate p (`mechanics.corrosion_rate_um_per_year`) × the time acceleration: per
 //!   step a fraction Δf = p·dt·a/h of its iron corrodes and Δg = (R − 1)·Δf moves from e to g.
 //!   Corrosion binds `mechanics.corrosion_water_l_per_l` litres of water per litre of iron,
-//!   taken from the voxel's own water (as far as it holds any).
+//!   taken from the voxel's own water (as far as it holds any). Rust keeps its springs to rust
+//!   and iron but loses those to the host (no tensile bond; it pushes through contact).
 //! - **Freezing.** Below 0 °C (the climate phase's `temperature_c`) a `space` voxel with
 //!   s ≥ max(reaction_saturation, 1/R_ice) freezes: ice of g = R_ice·s (R_ice = 1.0907,
 //!   ρ_w/ρ_i); a cavity holding less water than 1/R_ice of its volume freezes without
@@ -185,6 +186,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         rs.iron_converted += 1;
         rs.rust_budget += r_rust;
         solver.seeds.push(v);
+        crate::springs::debond_rust(lattice, vx, solver, v);
     }
     add_products(&mut rs.products, &converted);
 

@@ -133,6 +133,10 @@ pub struct SolverState {
     pub prev_touched: Vec<u32>,
     /// Ends of the springs broken in the current step (for connectivity).
     pub broken_ends: Vec<u32>,
+    /// Springs debonded by stages before breakage in this step (rust's host bonds), and
+    /// their ends; breakage counts them with its own so that connectivity sees them.
+    pub debonded: u64,
+    pub debonded_ends: Vec<u32>,
     /// Material pair table, built on first use.
     pub pairs: Option<PairTable>,
     /// Non-finite values caught so far, and the first few reports.
@@ -173,6 +177,25 @@ impl SolverState {
             self.epoch = 1;
         }
         self.epoch
+    }
+}
+
+/// Breaks the springs between rust voxel `v` and its neighbours that are neither rust nor
+/// iron: corrosion products have no tensile bond to the host (they push it through contact,
+/// see [`run`]), while rust stays bonded to rust and to the steel it grows from.
+pub fn debond_rust(lattice: &Lattice, voxels: &mut VoxelSet, solver: &mut SolverState, v: u32) {
+    let stride = strides(lattice);
+    for k in 0..NEIGHBOURS {
+        if let Some(w) = partner(lattice, voxels, &stride, v as usize, k) {
+            let m = voxels.material[w];
+            if m != MaterialId::Rust as u8 && m != MaterialId::Iron as u8 {
+                voxels.break_spring(lattice, v, k);
+                solver.debonded += 1;
+                solver.debonded_ends.push(v);
+                solver.debonded_ends.push(w as u32);
+                solver.seeds.push(w as u32);
+            }
+        }
     }
 }
 

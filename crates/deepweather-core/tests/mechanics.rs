@@ -107,7 +107,8 @@ fn spring_cells(sim: &Simulation) -> Vec<(u32, u32, bool)> {
 }
 
 /// A rusting pipe behind plaster (paper Fig. 2, 13): rust swells, the plaster over the pipe
-/// bulges outward (−z), cracks, and pieces of it fall, leaving rust open to the air.
+/// bulges outward (−z) by more than ten times its own break elongation ε_b·h, cracks, and
+/// pieces of it fall, leaving rust open to the air.
 #[test]
 fn rusting_pipe_behind_plaster_bulges_cracks_falls_and_exposes_rust() {
     let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
@@ -155,7 +156,9 @@ fn rusting_pipe_behind_plaster_bulges_cracks_falls_and_exposes_rust() {
         stat(&s, "rust_exposed_voxels"),
         stat(&s, "rust_volume_l")
     );
-    assert!(max_bulge > 0.1 * h, "bulge {max_bulge} m");
+    // The cover bulges by more than plaster's own break elongation ε_b·h before it fails.
+    let eps_b = s.materials.get(MaterialId::LimePlaster).break_strain() as f32;
+    assert!(max_bulge > 10.0 * eps_b * h, "bulge {max_bulge} m");
     assert!(first_crack.is_some(), "no crack");
     assert!(first_fall.is_some(), "nothing fell");
     assert!(first_crack <= first_fall, "cracks come before falls");
