@@ -676,6 +676,25 @@ fn preset_report(name: &str, every: u64, wet: [f32; 4]) {
             );
         }
     }
+    let mut big: Vec<&Vec<u32>> = s.state.pieces.loose.iter().collect();
+    big.sort_by_key(|p| std::cmp::Reverse(p.len()));
+    for p in big.iter().take(3) {
+        let mut c = [0usize; 12];
+        let mut zmin = usize::MAX;
+        for &v in p.iter() {
+            c[s.state.voxels.material[v as usize] as usize] += 1;
+            zmin = zmin.min(
+                s.state
+                    .lattice
+                    .coords(s.state.voxels.cell[v as usize] as usize)
+                    .2,
+            );
+        }
+        println!(
+            "loose piece of {} voxels (materials {c:?}), front-most kz {zmin}",
+            p.len()
+        );
+    }
     println!(
         "{name}: first crack step {crack:?}, first fall {fall:?}, rust exposed {exposed:?}; wall {:.1} s; mean ms per stage {:?}",
         t0.elapsed().as_secs_f64(),
@@ -697,6 +716,8 @@ fn preset_report_standard_wall() {
     preset_report("standard-wall", 50, [0.3, 0.0, 0.6, 0.9]);
 }
 
+/// Exploration, not a check: damage statistics of the pipe scene over time. Env: `ACC` (time
+/// acceleration), `N` (steps), `OV` (comma-separated `key=value` scene overrides).
 #[test]
 #[ignore]
 fn explore_damage() {
