@@ -12,7 +12,8 @@
 //!   penetration rate p (`mechanics.corrosion_rate_um_per_year`) × the time acceleration: per
 //!   step a fraction Δf = p·dt·a/h of its iron corrodes and Δg = (R − 1)·Δf moves from e to g.
 //!   Corrosion binds `mechanics.corrosion_water_l_per_l` litres of water per litre of iron,
-//!   taken from the voxel's own water (as far as it holds any).
+//!   taken from the voxel's own water (as far as it holds any). Rust keeps its springs to rust
+//!   and iron but loses those to the host (no tensile bond; it pushes through contact).
 //! - **Freezing.** Below 0 °C (the climate phase's `temperature_c`) a `space` voxel with
 //!   s ≥ max(reaction_saturation, 1/R_ice) freezes: ice of g = R_ice·s (R_ice = 1.0907,
 //!   ρ_w/ρ_i); a cavity holding less water than 1/R_ice of its volume freezes without
@@ -122,6 +123,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         / h;
     for &v in &rs.products {
         let v = v as usize;
+        if !vx.saturation[v].is_finite() {
+            solver.report_nonfinite("reactions", ctx.step, v as u32);
+            vx.saturation[v] = 0.0;
+            continue;
+        }
         if vx.material[v] != MaterialId::Rust as u8
             || vx.energy[v] <= 0.0
             || !live(vx.flags[v])
@@ -147,8 +153,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
 
     // Saturated iron starts to corrode.
     let mut converted = Vec::new();
+    let mut bad = Vec::new();
     rs.iron.retain(|&v| {
         let vi = v as usize;
+        if !vx.saturation[vi].is_finite() {
+            bad.push(v);
+            return true;
+        }
         if vx.material[vi] != MaterialId::Iron as u8 || vx.flags[vi] & FALLEN != 0 {
             return false;
         }
@@ -158,6 +169,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         }
         true
     });
+    for &v in &bad {
+        // A non-finite saturation (from upstream) is reported and quarantined as dry.
+        solver.report_nonfinite("reactions", ctx.step, v);
+        vx.saturation[v as usize] = 0.0;
+    }
     for &v in &converted {
         let vi = v as usize;
         vx.material[vi] = MaterialId::Rust as u8;
@@ -170,6 +186,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         rs.iron_converted += 1;
         rs.rust_budget += r_rust;
         solver.seeds.push(v);
+        crate::springs::debond_rust(lattice, vx, solver, v);
     }
     add_products(&mut rs.products, &converted);
 

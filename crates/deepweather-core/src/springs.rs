@@ -133,6 +133,10 @@ pub struct SolverState {
     pub prev_touched: Vec<u32>,
     /// Ends of the springs broken in the current step (for connectivity).
     pub broken_ends: Vec<u32>,
+    /// Springs debonded by stages before breakage in this step (rust's host bonds), and
+    /// their ends; breakage counts them with its own so that connectivity sees them.
+    pub debonded: u64,
+    pub debonded_ends: Vec<u32>,
     /// Material pair table, built on first use.
     #[serde(skip)]
     pub pairs: Option<PairTable>,
@@ -175,6 +179,25 @@ impl SolverState {
             self.epoch = 1;
         }
         self.epoch
+    }
+}
+
+/// Breaks the springs between rust voxel `v` and its neighbours that are neither rust nor
+/// iron: corrosion products have no tensile bond to the host (they push it through contact,
+/// see [`run`]), while rust stays bonded to rust and to the steel it grows from.
+pub fn debond_rust(lattice: &Lattice, voxels: &mut VoxelSet, solver: &mut SolverState, v: u32) {
+    let stride = strides(lattice);
+    for k in 0..NEIGHBOURS {
+        if let Some(w) = partner(lattice, voxels, &stride, v as usize, k) {
+            let m = voxels.material[w];
+            if m != MaterialId::Rust as u8 && m != MaterialId::Iron as u8 {
+                voxels.break_spring(lattice, v, k);
+                solver.debonded += 1;
+                solver.debonded_ends.push(v);
+                solver.debonded_ends.push(w as u32);
+                solver.seeds.push(w as u32);
+            }
+        }
     }
 }
 
@@ -340,7 +363,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let stride = strides(lattice);
     let h = lattice.h as f32;
     let g = mp.gravity_m_s2 as f32;
-    let tol = mp.tolerance_m as f32;
+    // Positions are f32 in patch coordinates, so they resolve ~ε·extent (6e-8 m at 0.9 m):
+    // below that, updates are rounding noise and would keep the whole wall active.
+    let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
+    let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
 
     // The first step: every movable voxel is checked once (gravity and any initial growth).
