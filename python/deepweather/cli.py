@@ -185,6 +185,11 @@ def preview(
     out_console.print(f"wrote {png}", highlight=False, markup=False)
 
 
+from deepweather.facade import register as _register_facade  # noqa: E402  (dask is imported only when run)
+
+_register_facade(app, handles_errors, SceneArg, SetOpt)
+
+
 @app.command()
 def presets():
     """List the presets, one line each."""
