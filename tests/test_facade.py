@@ -118,7 +118,7 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path):
     assert proc.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tiles_run"] == 4 and summary["grid"] == [2, 2]
-    by_name = {t["tile"]: t for t in summary["tiles"]}
+    by_name = {t["name"]: t for t in summary["tiles"]}
     assert set(by_name) == {"T000_000", "T001_000", "T000_001", "T001_001"}
     survivor = workers[1].pid
     assert by_name[killed_tile]["worker"].endswith(f":{survivor}"), "the killed worker's tile was retried on the other worker"

@@ -42,6 +42,7 @@ import tomllib
 import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import List, Optional
 
 from rich.console import Console
 
@@ -296,7 +297,7 @@ def run_tile(out: str, tile: Tile, steps: int, threads: int = 1, source: str = "
             raise OutputError(f"{final}: tile did not complete")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
     return {
-        "tile": tile.name,
+        "name": tile.name,
         "seed": tile.seed,
         "digest": done["digest"],
         "steps": done["steps"],
@@ -444,6 +445,7 @@ def run_facade(
     errors: list[str] = []
     worker_rss: dict[str, float] = {}
     n_workers = 0
+    tiles_wall = 0.0
     import logging
 
     try:
@@ -463,7 +465,8 @@ def run_facade(
             info = client.scheduler_info()
             n_workers = len(info.get("workers", {}))
             where = scheduler or f"LocalCluster, {n_workers} worker processes on 127.0.0.1"
-            console.print(f"cluster: {where}; dashboard: {client.dashboard_link or 'none (install bokeh)'}", highlight=False, markup=False)
+            console.print(f"cluster: {where}; dashboard: {client.dashboard_link or 'none (install bokeh)'}", highlight=False, markup=False, soft_wrap=True)
+            t_submit = time.perf_counter()
             futures = {}
             token = uuid.uuid4().hex[:8]
             for t in todo:
@@ -483,6 +486,7 @@ def run_facade(
                     except Exception as e:  # noqa: BLE001 — reported below, one line each
                         errors.append(f"tile {t.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
                     bar.update(task, advance=1)
+            tiles_wall = time.perf_counter() - t_submit
             try:
                 import psutil  # a dependency of distributed
 
@@ -503,7 +507,7 @@ def run_facade(
         r = results.get(t.name)
         if r is None:
             s = skipped[t.name]
-            r = {"tile": t.name, "seed": t.seed, "digest": s["digest"], "steps": s["steps"], "wall_s": s["wall_s"], "skipped": True}
+            r = {"name": t.name, "seed": t.seed, "digest": s["digest"], "steps": s["steps"], "wall_s": s["wall_s"], "skipped": True}
         tiles.append({**t.public(), **r})
     summary = {
         "deepweather": __version__,
@@ -518,7 +522,8 @@ def run_facade(
         "workers": n_workers,
         "scheduler": scheduler or "LocalCluster",
         "wall_s": wall,
-        "tiles_per_min": len(results) / wall * 60.0 if results else None,
+        "tiles_wall_s": tiles_wall,
+        "tiles_per_min": len(results) / max(tiles_wall, 1e-9) * 60.0 if results else None,
         "worker_rss_mb": worker_rss,
         "worker_peak_rss_mb": max((r.get("worker_peak_rss_mb", 0.0) for r in results.values()), default=None),
         "frames": frames,
@@ -567,15 +572,13 @@ def command(
     out_console.print(
         f"{nx}×{ny} tiles ({summary['tiles_run']} run, {summary['tiles_skipped']} skipped) of {summary['steps']} steps "
         f"in {summary['wall_s']:.1f} s ({rate}, {summary['workers']} workers); {len(summary['frames'])} facade frames",
-        highlight=False,
+        highlight=False, soft_wrap=True,
     )
     out_console.print(f"results in {Path(out).resolve()}", highlight=False, markup=False)
 
 
 def register(app, handles_errors, scene_arg, set_opt) -> None:
     """Adds ``deepweather facade`` to the typer ``app`` (called from cli.py)."""
-    from typing import List, Optional
-
     import typer
 
     @app.command("facade")
