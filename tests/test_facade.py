@@ -21,10 +21,20 @@ from deepweather.run import run as run_scene  # noqa: E402
 
 CLI = [sys.executable, "-m", "deepweather"]
 DASK = [sys.executable, "-m", "dask"]
-# 4 tiles of small-wall at h = 1 cm; each tile takes a few seconds, so a kill lands mid-tile.
-SCENE = ["small-wall", "--set", "patch.h=0.01", "--set", "simulation.snapshot_every=100"]
-STEPS = 300
-FACADE = ["--size", "0.32,0.32", "--tile", "0.16,0.16", "--steps", str(STEPS), "--seed", "5"]
+# 4 tiles of small-wall at h = 1 cm, frames at the start and the end only.
+SCENE = ["small-wall", "--set", "patch.h=0.01", "--set", "simulation.snapshot_every=1000000"]
+OVERRIDES = [("patch.h", "0.01"), ("simulation.snapshot_every", "1000000")]
+TILE_S = 2.0  # wanted seconds per tile, so that a kill lands mid-tile
+
+
+@pytest.fixture(scope="module")
+def steps(tmp_path_factory):
+    """Steps for a tile of about TILE_S seconds on this machine (whatever the stages cost)."""
+    scene = dw.Scene.load("small-wall", OVERRIDES)
+    t0 = time.perf_counter()
+    run_scene(scene, tmp_path_factory.mktemp("calibrate") / "run", steps=500, progress=False, threads=1)
+    per_step = (time.perf_counter() - t0) / 500
+    return int(min(40_000, max(300, TILE_S / per_step)) // 100 * 100)
 
 
 def cli(*args, timeout=120):
@@ -82,10 +92,10 @@ def cluster(tmp_path):
         log.close()
 
 
-def _tile_digests_single_process(out: Path, tmp: Path) -> dict:
+def _tile_digests_single_process(tmp: Path, steps: int) -> dict:
     """Every tile of the facade run again in this process, from its plan."""
-    scene = dw.Scene.load(SCENE[0], [tuple(SCENE[2].split("=", 1)), tuple(SCENE[4].split("=", 1))])
-    p = facade.plan(scene, (0.32, 0.32), (0.16, 0.16), steps=STEPS, seed=5)
+    scene = dw.Scene.load("small-wall", OVERRIDES)
+    p = facade.plan(scene, (0.32, 0.32), (0.16, 0.16), steps=steps, seed=5)
     digests = {}
     for t in p.tiles:
         tile_scene = dw.Scene(dw._core.Scene.from_toml_bytes(t.scene_toml.encode(), []), t.name)
@@ -93,10 +103,11 @@ def _tile_digests_single_process(out: Path, tmp: Path) -> dict:
     return digests
 
 
-def test_facade_survives_a_killed_worker(cluster, tmp_path):
+def test_facade_survives_a_killed_worker(cluster, tmp_path, steps):
     address, workers = cluster
     out = tmp_path / "facade"
-    proc = subprocess.Popen([*CLI, "facade", *SCENE, *FACADE, "--out", str(out), "--scheduler", address, "-q"],
+    args = ["--size", "0.32,0.32", "--tile", "0.16,0.16", "--steps", str(steps), "--seed", "5"]
+    proc = subprocess.Popen([*CLI, "facade", *SCENE, *args, "--out", str(out), "--scheduler", address, "-q"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         victim = workers[0]
@@ -104,7 +115,7 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path):
         def victim_mid_tile():
             for part in (out / "tiles").glob(f".T*.{victim.pid}.*.part"):
                 stats = part / "stats.csv"
-                if stats.exists() and stats.read_text().count("\n") > 20:
+                if stats.exists() and stats.read_text().count("\n") > 2:
                     return True
             assert proc.poll() is None, f"facade ended before the kill: {proc.communicate()}"
             return False
@@ -117,7 +128,7 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path):
         _stop(proc)
     assert proc.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["tiles_run"] == 4 and summary["grid"] == [2, 2]
+    assert summary["tiles_run"] == 4 and summary["grid"] == [2, 2] and summary["steps"] == steps
     by_name = {t["name"]: t for t in summary["tiles"]}
     assert set(by_name) == {"T000_000", "T001_000", "T000_001", "T001_001"}
     survivor = workers[1].pid
@@ -125,14 +136,14 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path):
     assert not list((out / "tiles").glob(".*.part")), "temporary tile folders are cleaned up"
     for name, t in by_name.items():
         s = json.loads((out / "tiles" / name / "summary.json").read_text())
-        assert s["steps"] == STEPS and s["seed"] == t["seed"] == facade.tile_seed(5, t["ix"], t["iy"])
+        assert s["steps"] == steps and s["seed"] == t["seed"] == facade.tile_seed(5, t["ix"], t["iy"])
         assert s["digest"] == t["digest"]
     # Bit for bit against single-process runs of the same tiles.
-    single = _tile_digests_single_process(out, tmp_path / "single")
+    single = _tile_digests_single_process(tmp_path / "single", steps)
     assert single == {n: t["digest"] for n, t in by_name.items()}
     # Stitched facade frames: one per snapshot, spanning the whole facade.
     frames = sorted((out / "facade").glob("*.glb"))
-    assert [f.name for f in frames] == ["000000.glb", "000100.glb", "000200.glb", "000300.glb"]
+    assert [f.name for f in frames] == ["000000.glb", f"{steps:06d}.glb"]
     import trimesh
 
     lo, hi = trimesh.load(frames[-1], force="scene").bounds

@@ -413,7 +413,7 @@ def run_facade(
             before = json.loads((out / PLAN).read_text())
         except (OSError, ValueError):
             raise OutputError(f"{out}: --resume needs a facade folder (no readable {PLAN})") from None
-        diff = _first_difference(before, p.public())
+        diff = _first_difference(before, json.loads(json.dumps(p.public())))
         if diff:
             raise OutputError(f"{out}: --resume with a different facade ({diff}); use the original options or another --out")
     elif nonempty and not overwrite:
