@@ -418,26 +418,29 @@ def run_facade(
             raise OutputError(f"{out}: --resume with a different facade ({diff}); use the original options or another --out")
     elif nonempty and not overwrite:
         raise OutputError(f"{out}: folder is not empty; pass --resume to continue its facade, or --overwrite to replace it")
-    elif nonempty:
-        shutil.rmtree(out)
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise OutputError("facade runs need dask.distributed: pip install 'deepweather[facade]'") from None
 
-    (out / TILES).mkdir(parents=True, exist_ok=True)
-    _write_json(out / PLAN, p.public())
-    (out / "scene.toml").write_text(f"# Resolved facade scene of a deepweather {__version__} facade run (source: {p.source}).\n" + p.scene_toml)
-
-    todo, skipped = [], {}
-    for t in p.tiles:
-        s = tile_finished(out / TILES / t.name, t, p.steps) if resume else None
-        if s is None:
-            todo.append(t)
-        else:
-            skipped[t.name] = s
-    if resume:
-        console.print(f"resume: {len(skipped)} of {len(p.tiles)} tiles already finished, {len(todo)} to run", highlight=False)
+    def prepare():
+        """Writes the plan (once the cluster is up); returns the tiles to run and the finished ones."""
+        if nonempty and not resume:
+            shutil.rmtree(out)
+        (out / TILES).mkdir(parents=True, exist_ok=True)
+        _write_json(out / PLAN, p.public())
+        write_text = f"# Resolved facade scene of a deepweather {__version__} facade run (source: {p.source}).\n" + p.scene_toml
+        (out / "scene.toml").write_text(write_text)
+        todo, skipped = [], {}
+        for t in p.tiles:
+            s = tile_finished(out / TILES / t.name, t, p.steps) if resume else None
+            if s is None:
+                todo.append(t)
+            else:
+                skipped[t.name] = s
+        if resume:
+            console.print(f"resume: {len(skipped)} of {len(p.tiles)} tiles already finished, {len(todo)} to run", highlight=False)
+        return todo, skipped
 
     t0 = time.perf_counter()
     cluster = None
@@ -462,10 +465,16 @@ def run_facade(
             )
             client = Client(cluster)
         with client:
+            if scheduler and not client.scheduler_info().get("workers"):
+                try:
+                    client.wait_for_workers(1, timeout=60)
+                except TimeoutError:
+                    raise OutputError(f"--scheduler {scheduler}: no workers joined within 60 s") from None
             info = client.scheduler_info()
             n_workers = len(info.get("workers", {}))
             where = scheduler or f"LocalCluster, {n_workers} worker processes on 127.0.0.1"
             console.print(f"cluster: {where}; dashboard: {client.dashboard_link or 'none (install bokeh)'}", highlight=False, markup=False, soft_wrap=True)
+            todo, skipped = prepare()
             t_submit = time.perf_counter()
             futures = {}
             token = uuid.uuid4().hex[:8]
