@@ -146,8 +146,17 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path, steps):
     assert [f.name for f in frames] == ["000000.glb", f"{steps:06d}.glb"]
     import trimesh
 
-    lo, hi = trimesh.load(frames[-1], force="scene").bounds
+    stitched = trimesh.load(frames[-1], force="scene")
+    lo, hi = stitched.bounds
     assert abs(lo[0]) < 1e-6 and abs(lo[1]) < 1e-6 and abs(hi[0] - 0.32) < 1e-6 and abs(hi[1] - 0.32) < 1e-6
+    # The seams are inside the facade: no faces on them, the tiles' other faces all kept.
+    tile_faces = sum(len(g.faces) for n in by_name for g in trimesh.load(out / "tiles" / n / "frames" / frames[-1].name, force="scene").geometry.values())
+    faces = [g for g in stitched.geometry.values()]
+    assert 0 < sum(len(g.faces) for g in faces) < tile_faces
+    for g in faces:
+        c, nrm = g.triangles_center, g.face_normals
+        for axis in (0, 1):
+            assert not ((abs(c[:, axis] - 0.16) < 1e-6) & (abs(nrm[:, axis]) > 0.5)).any()
     # Exposure: the top row gets more rain than the bottom row, edges as set in the plan.
     plan = json.loads((out / "facade.json").read_text())
     e = {t["name"]: t["exposure"] for t in plan["tiles"]}

@@ -311,6 +311,28 @@ def run_tile(out: str, tile: Tile, steps: int, threads: int = 1, source: str = "
 # Stitching
 
 
+def _without_seam_faces(g, t: Tile, p: Plan):
+    """The mesh ``g`` of tile ``t`` (tile-local) without the faces on the seams it shares with a
+    neighbouring tile: those lie inside the facade (seam voxels are fixed, so the planes are exact)."""
+    import numpy as np
+
+    if len(g.faces) == 0:
+        return g
+    (nx, ny), (w, h) = p.grid, p.tile
+    c, n = g.triangles_center, g.face_normals
+    eps = 1e-6 + 1e-5 * max(w, h)
+    drop = np.zeros(len(g.faces), bool)
+    for axis, i, count, length in ((0, t.ix, nx, w), (1, t.iy, ny, h)):
+        if i > 0:
+            drop |= (np.abs(c[:, axis]) < eps) & (n[:, axis] < -0.5)
+        if i < count - 1:
+            drop |= (np.abs(c[:, axis] - length) < eps) & (n[:, axis] > 0.5)
+    if drop.any():
+        g.update_faces(~drop)
+        g.remove_unreferenced_vertices()
+    return g
+
+
 def stitch(out: str | Path, p: Plan) -> list[str]:
     """Writes ``facade/NNNNNN.glb`` for every snapshot all tiles have; returns the paths."""
     import numpy as np
@@ -332,6 +354,7 @@ def stitch(out: str | Path, p: Plan) -> list[str]:
                 transform, gname = scene.graph[node]
                 g = scene.geometry[gname].copy()
                 g.apply_transform(transform)
+                g = _without_seam_faces(g, t, p)
                 g.apply_translation([t.offset[0], t.offset[1], 0.0])
                 mat = getattr(g.visual, "material", None)
                 key = getattr(mat, "name", None) or gname
