@@ -127,6 +127,7 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path, steps):
     finally:
         _stop(proc)
     assert proc.returncode == 0, stderr
+    assert f"cluster: {address}; dashboard:" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tiles_run"] == 4 and summary["grid"] == [2, 2] and summary["steps"] == steps
     by_name = {t["name"]: t for t in summary["tiles"]}

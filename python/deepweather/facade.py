@@ -496,7 +496,11 @@ def run_facade(
             info = client.scheduler_info()
             n_workers = len(info.get("workers", {}))
             where = scheduler or f"LocalCluster, {n_workers} worker processes on 127.0.0.1"
-            console.print(f"cluster: {where}; dashboard: {client.dashboard_link or 'none (install bokeh)'}", highlight=False, markup=False, soft_wrap=True)
+            try:
+                dashboard = client.dashboard_link if "dashboard" in info.get("services", {}) else None
+            except Exception:  # noqa: BLE001 — the link is informational
+                dashboard = None
+            console.print(f"cluster: {where}; dashboard: {dashboard or 'none (the scheduler serves none; bokeh installed?)'}", highlight=False, markup=False, soft_wrap=True)
             todo, skipped = prepare()
             t_submit = time.perf_counter()
             futures = {}
