@@ -112,17 +112,20 @@ def test_facade_survives_a_killed_worker(cluster, tmp_path, steps):
     try:
         victim = workers[0]
         # Kill worker 0 while it is inside a tile: its tile's .part folder has stats rows.
+        mid = []
+
         def victim_mid_tile():
             for part in (out / "tiles").glob(f".T*.{victim.pid}.*.part"):
                 stats = part / "stats.csv"
                 if stats.exists() and stats.read_text().count("\n") > 2:
+                    mid.append(part.name.split(".")[1])
                     return True
             assert proc.poll() is None, f"facade ended before the kill: {proc.communicate()}"
             return False
 
         _wait(victim_mid_tile, 60, "worker 0 to be mid-tile")
-        killed_tile = next((out / "tiles").glob(f".T*.{victim.pid}.*.part")).name.split(".")[1]
         victim.send_signal(signal.SIGKILL)
+        killed_tile = mid[0]
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         _stop(proc)

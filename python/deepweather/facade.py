@@ -204,7 +204,10 @@ def plan(
     vox = scene.h
     for axis, part in (("width", w), ("height", h)):
         if _whole(part / vox) is None:
-            raise SceneError(f"--tile {w:g},{h:g}: tile {axis} {part:g} m is not a whole number of voxels of patch.h = {vox:g} m, so tiles would not meet", "--tile")
+            near = max(1, round(part / vox)) * vox
+            raise SceneError(
+                f"--tile {w:g},{h:g}: tile {axis} {part:g} m is not a whole number of voxels of patch.h = {vox:g} m, "
+                f"so tiles would not meet (e.g. {near:.6g} m is {max(1, round(part / vox))} voxels)", "--tile")
 
     base = tomllib.loads(scene.to_toml())
     patch = base.get("patch", {})
