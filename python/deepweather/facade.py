@@ -314,9 +314,10 @@ def run_tile(out: str, tile: Tile, steps: int, threads: int = 1, source: str = "
 # Stitching
 
 
-def _without_seam_faces(g, t: Tile, p: Plan):
-    """The mesh ``g`` of tile ``t`` (tile-local) without the faces on the seams it shares with a
-    neighbouring tile: those lie inside the facade (seam voxels are fixed, so the planes are exact)."""
+def _placed(g, t: Tile, p: Plan):
+    """The mesh ``g`` of tile ``t`` (tile-local) in facade coordinates, without the faces on the
+    seams it shares with a neighbouring tile: those lie inside the facade (seam voxels are fixed,
+    so the planes are exact)."""
     import numpy as np
 
     if len(g.faces) == 0:
@@ -333,6 +334,16 @@ def _without_seam_faces(g, t: Tile, p: Plan):
     if drop.any():
         g.update_faces(~drop)
         g.remove_unreferenced_vertices()
+    # Translate into place; vertices on the tile's sides take the exact seam coordinate k·w
+    # (k·h), computed the same way by both neighbours, so they share them bit for bit (no
+    # hairline gaps from float rounding).
+    v = np.array(g.vertices, dtype=np.float64)
+    for axis, i, length in ((0, t.ix, w), (1, t.iy, h)):
+        lo, hi = np.abs(v[:, axis]) < eps, np.abs(v[:, axis] - length) < eps
+        v[:, axis] += t.offset[axis]
+        v[lo, axis] = i * length
+        v[hi, axis] = (i + 1) * length
+    g.vertices = v
     return g
 
 
@@ -357,8 +368,7 @@ def stitch(out: str | Path, p: Plan) -> list[str]:
                 transform, gname = scene.graph[node]
                 g = scene.geometry[gname].copy()
                 g.apply_transform(transform)
-                g = _without_seam_faces(g, t, p)
-                g.apply_translation([t.offset[0], t.offset[1], 0.0])
+                g = _placed(g, t, p)
                 mat = getattr(g.visual, "material", None)
                 key = getattr(mat, "name", None) or gname
                 materials.setdefault(key, mat)
