@@ -48,6 +48,7 @@ from rich.console import Console
 
 from deepweather import __version__, _core
 from deepweather._core import OutputError, SceneError
+from deepweather.run import Interrupted
 from deepweather.scene import Scene, _toml_value
 
 TILES = "tiles"
@@ -397,6 +398,14 @@ def stitch(out: str | Path, p: Plan) -> list[str]:
 # The facade run (client side)
 
 
+class FacadeInterrupted(Interrupted):
+    """A facade stopped by Ctrl-C; its finished tiles are kept for ``--resume``."""
+
+    def __init__(self, done: int, total: int):
+        Exception.__init__(self, f"interrupted with {done} of {total} tiles finished; run the same command with --resume to continue")
+        self.done, self.total = done, total
+
+
 def _write_json(path: Path, data) -> None:
     tmp = path.with_name(f".{path.name}.part")
     tmp.write_text(json.dumps(data, indent=2) + "\n")
@@ -528,13 +537,17 @@ def run_facade(
                            console=console, disable=not progress)
             with bar:
                 task = bar.add_task("tiles", total=len(p.tiles), completed=len(skipped))
-                for f in as_completed(list(futures)):
-                    t = futures[f]
-                    try:
-                        results[t.name] = f.result()
-                    except Exception as e:  # noqa: BLE001 — reported below, one line each
-                        errors.append(f"tile {t.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
-                    bar.update(task, advance=1)
+                try:
+                    for f in as_completed(list(futures)):
+                        t = futures[f]
+                        try:
+                            results[t.name] = f.result()
+                        except Exception as e:  # noqa: BLE001 — reported below, one line each
+                            errors.append(f"tile {t.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+                        bar.update(task, advance=1)
+                except KeyboardInterrupt:
+                    client.cancel(list(futures))
+                    raise FacadeInterrupted(len(results) + len(skipped), len(p.tiles)) from None
             tiles_wall = time.perf_counter() - t_submit
             try:
                 import psutil  # a dependency of distributed
