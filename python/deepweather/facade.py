@@ -137,6 +137,7 @@ class Plan:
     seed: int
     steps: int
     exposure: str
+    exposure_map: dict
     scene_toml: str
     tiles: tuple[Tile, ...]
 
@@ -150,7 +151,7 @@ class Plan:
             "seed": self.seed,
             "steps": self.steps,
             "exposure": self.exposure,
-            "exposure_map": asdict(EXPOSURES[self.exposure]) if self.exposure in EXPOSURES else None,
+            "exposure_map": self.exposure_map,
             "scene_sha256": hashlib.sha256(self.scene_toml.encode()).hexdigest(),
             "tiles": [t.public() for t in self.tiles],
         }
@@ -247,7 +248,7 @@ def plan(
             except SceneError as err:
                 raise SceneError(f"{scene.source}: tile {name} of --tile {w:g},{h:g}: {err.args[0]}", err.args[1]) from None
             tiles.append(Tile(name, ix, iy, (ox, oy), s, e, core.to_toml()))
-    return Plan(scene.source, (W, H), (w, h), (nx, ny), seed, steps, ename, scene.to_toml(), tuple(tiles))
+    return Plan(scene.source, (W, H), (w, h), (nx, ny), seed, steps, ename, asdict(emap), scene.to_toml(), tuple(tiles))
 
 
 def _unit(v):
@@ -295,7 +296,12 @@ def run_tile(out: str, tile: Tile, steps: int, threads: int = 1, source: str = "
             else:
                 shutil.rmtree(final)
         if not final.exists():
-            os.rename(tmp, final)
+            try:
+                os.rename(tmp, final)
+            except OSError:  # a duplicate finished in between
+                if tile_finished(final, tile, steps) is None:
+                    raise
+                shutil.rmtree(tmp, ignore_errors=True)
         done = tile_finished(final, tile, steps)
         if done is None:
             raise OutputError(f"{final}: tile did not complete")
