@@ -147,11 +147,12 @@ class Viewer:
                 )
             cracks = self.run_dir / "frames" / f"{step:06d}.cracks.ply"
             if cracks.exists():
-                import trimesh
-
-                pts = np.asarray(trimesh.load(cracks).vertices, np.float32)
-                if len(pts):
-                    self._handles.append(self.server.scene.add_point_cloud("/cracks", points=pts, colors=(20, 20, 20), point_size=0.004))
+                pts, _, edges = read_cracks_ply(cracks)
+                if len(edges):
+                    # Patch axes → the viewer's glTF axes (z flipped).
+                    p = pts * np.array([1.0, 1.0, -1.0], np.float32)
+                    segs = np.stack([p[edges[:, 0]], p[edges[:, 1]]], axis=1)
+                    self._handles.append(self.server.scene.add_line_segments("/cracks", points=segs, colors=(0, 200, 220), thickness=0.0015))
             self.label.content = self._label(step)
 
     def serve_forever(self) -> None:
@@ -163,3 +164,22 @@ class Viewer:
 
     def stop(self) -> None:
         self.server.stop()
+
+
+def read_cracks_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reads a ``NNNNNN.cracks.ply`` (ASCII: vertices x y z crack, edges vertex1 vertex2):
+    points (N, 3) in patch axes, crack id per point (N,), edges (E, 2)."""
+    lines = open(path).read().splitlines()
+    nv = ne = 0
+    i = 0
+    while i < len(lines) and lines[i] != "end_header":
+        parts = lines[i].split()
+        if parts[:2] == ["element", "vertex"]:
+            nv = int(parts[2])
+        elif parts[:2] == ["element", "edge"]:
+            ne = int(parts[2])
+        i += 1
+    body = lines[i + 1 :]
+    v = np.array([r.split() for r in body[:nv]], float).reshape(nv, 4)
+    e = np.array([r.split() for r in body[nv : nv + ne]], int).reshape(ne, 2)
+    return v[:, :3].astype(np.float32), v[:, 3].astype(np.int64), e
