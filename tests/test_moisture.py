@@ -45,3 +45,22 @@ def test_validate_moisture_writes_documented_files(tmp_path):
     png = (tmp_path / "profiles.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     assert s["files"][-1].endswith("profiles.png")
+
+
+def test_cli_calibrate_and_validate(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "deepweather", "calibrate", "brick", "--json"], capture_output=True, text=True, check=True)
+    rep = json.loads(r.stdout)
+    assert rep["material"] == "brick"
+    assert abs(rep["achieved"]["S_fit_continuum_mm_min05"] - rep["params"]["s_mm_min05"]) < 0.02 * rep["params"]["s_mm_min05"]
+    r = subprocess.run([sys.executable, "-m", "deepweather", "calibrate", "glass"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.startswith("error: glass: unknown material")
+    out = tmp_path / "vm"
+    subprocess.run([sys.executable, "-m", "deepweather", "validate", "moisture", "--material", "concrete", "--out", str(out)], capture_output=True, text=True, check=True)
+    for name in ("profiles.csv", "uptake.csv", "summary.json", "profiles.png"):
+        assert (out / name).exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["nrmse_profiles"] <= 0.10

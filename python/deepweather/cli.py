@@ -360,6 +360,52 @@ def blender_build_extension(
 
 
 @app.command()
+@handles_errors
+def calibrate(
+    material: str = typer.Argument(..., help="A material name, e.g. brick, lime_plaster, concrete."),
+    scene: Optional[str] = typer.Option(None, "--scene", help="Take the material parameters and h from this scene or preset."),
+    set_: Optional[List[str]] = SetOpt,
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Particle parameters and D₀ derived from S, θ_s, B, and the sorptivity each mode achieves."""
+    from deepweather.moisture import calibrate_report, format_calibration
+
+    _check_material(material)
+    s = load_scene(scene, set_) if scene else (load_scene("small-wall", set_) if set_ else None)
+    report_ = calibrate_report(material, s)
+    print(json.dumps(report_) if as_json else format_calibration(report_))
+
+
+validate_app = typer.Typer(help="Validation experiments.", no_args_is_help=True)
+app.add_typer(validate_app, name="validate")
+
+
+@validate_app.command("moisture")
+@handles_errors
+def validate_moisture_cmd(
+    material: str = typer.Option("lime_plaster", "--material", help="Material of the column."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (profiles.csv, uptake.csv, summary.json, profiles.png)."),
+    scene: Optional[str] = typer.Option(None, "--scene", help="Take the material parameters from this scene or preset."),
+    set_: Optional[List[str]] = SetOpt,
+):
+    """Ponded-face uptake of a column in both transport modes (paper Fig. 7, with numbers)."""
+    from deepweather.moisture import validate_moisture
+
+    _check_material(material)
+    s = load_scene(scene, set_) if scene else None
+    summary = validate_moisture(material, out, scene=s)
+    keys = [k for k in summary if k != "files"]
+    for k in keys:
+        out_console.print(f"{k:28s} {summary[k]}", highlight=False, markup=False)
+    out_console.print(f"results in {Path(out).resolve()}", highlight=False, markup=False)
+
+
+def _check_material(name: str) -> None:
+    if name not in _core.material_names() and name != "plaster":
+        fail(f"{name}: unknown material; known: {', '.join(_core.material_names())}")
+
+
+@app.command()
 def presets():
     """List the presets, one line each."""
     for name, desc in _core.presets():
