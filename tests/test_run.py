@@ -117,3 +117,27 @@ def test_preview_png_shows_the_wall(small_run, tmp_path):
     background = img[0, 0]
     covered = (np.abs(img - background).sum(axis=2) > 0.05).mean()
     assert 0.2 < covered < 0.95, covered
+
+
+def test_prescribed_saturation_keeps_the_water_balance():
+    """Prescribing saturation books the water as initial water: the ledger stays balanced."""
+    sim = dw.Simulation(dw.presets.load("small-wall"))
+    s = sim.saturation.copy()
+    s[sim.materials == dw.MATERIALS.index("iron")] = 1.0
+    sim._core.set_saturation(s)
+    assert (sim.saturation[sim.materials == dw.MATERIALS.index("iron")] == 1.0).all()
+    sim.step(5)
+    row = sim.stats()
+    assert abs(row["water_residual_l"]) <= 1e-9 * max(row["initial_water_l"] + row["rain_in_l"], 1e-12)
+    with pytest.raises(ValueError, match="values, the simulation has"):
+        sim._core.set_saturation(s[:-1])
+
+
+def test_bench_reports_the_documented_fields():
+    r = subprocess.run([sys.executable, "-m", "deepweather", "bench", "small-wall", "--steps", "5", "--json"], capture_output=True, text=True, check=True)
+    d = json.loads(r.stdout)
+    for k in ["steps_per_s", "median_step_ms", "p99_step_ms", "stage_ms", "particles_per_s", "spring_updates_per_s",
+              "generate_s", "peak_rss_mb", "bytes_per_voxel", "voxels", "springs"]:
+        assert k in d, k
+    assert set(d["stage_ms"]) == set(dw.STAGES)
+    assert d["voxels"] > 0 and d["steps_per_s"] > 0

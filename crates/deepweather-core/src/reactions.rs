@@ -146,7 +146,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             let held = vx.saturation[v] as f64 * theta_rust;
             let bound = (mp.corrosion_water_l_per_l * corroded).min(held);
             vx.saturation[v] = ((held - bound) / theta_rust) as f32;
-            water.reacted_l += bound * vol_l;
+            // Book what the f32 field actually lost, so rounding never breaks the ledger.
+            water.reacted_l += (held - vx.saturation[v] as f64 * theta_rust) * vol_l;
         }
         solver.grown.push(v as u32);
     }
@@ -180,8 +181,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         vx.growth[vi] = 1.0;
         vx.energy[vi] = (r_rust - 1.0) as f32;
         if theta_rust > 0.0 {
-            vx.saturation[vi] =
-                (vx.saturation[vi] as f64 * theta_iron / theta_rust).min(1.0) as f32;
+            // The water volume is kept; what the f32 field cannot hold exactly (rounding, or
+            // any excess over the rust's capacity) is booked as reacted.
+            let held = vx.saturation[vi] as f64 * theta_iron;
+            vx.saturation[vi] = (held / theta_rust).min(1.0) as f32;
+            water.reacted_l += (held - vx.saturation[vi] as f64 * theta_rust) * vol_l;
         }
         rs.iron_converted += 1;
         rs.rust_budget += r_rust;

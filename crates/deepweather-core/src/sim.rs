@@ -286,6 +286,29 @@ impl Simulation {
         total
     }
 
+    /// Prescribes the saturation of every voxel (tests, benchmarks, experiments). The water
+    /// added or removed is booked as initial water, so the ledger stays balanced. Values are
+    /// clamped to [0, 1]; non-finite values count as 0.
+    pub fn set_saturation(&mut self, s: &[f32]) -> Result<(), String> {
+        let n = self.state.voxels.len();
+        if s.len() != n {
+            return Err(format!(
+                "saturation has {} values, the simulation has {n} voxels",
+                s.len()
+            ));
+        }
+        let before = self.water_held_l();
+        for (dst, &x) in self.state.voxels.saturation.iter_mut().zip(s) {
+            *dst = if x.is_finite() {
+                x.clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+        }
+        self.state.water.initial_l += self.water_held_l() - before;
+        Ok(())
+    }
+
     /// Water in flight, litres: particle water plus the rounding carry of the water stage.
     pub fn in_flight_l(&self) -> f64 {
         self.state.particles.water_l() + self.state.water.carry_l

@@ -498,7 +498,7 @@ fn rain_saturates_iron_pipe_behind_plaster() {
         });
         // Intact iron passes no water; once it has rusted (porous rust, cracks), water may
         // legitimately reach the hollow, so the check applies to an unrusted pipe only.
-        let rusted = v.material.iter().any(|&m| m == MaterialId::Rust as u8);
+        let rusted = v.material.contains(&(MaterialId::Rust as u8));
         assert!(
             rusted || !hollow_wet,
             "{mode}: water crossed the intact iron"

@@ -155,6 +155,17 @@ impl PySimulation {
         vec3(py, &self.inner.state.voxels.vel)
     }
 
+    /// Prescribes the saturation of every voxel (an array of one value per voxel, clamped to
+    /// 0–1); the water added is booked as initial water so the ledger stays balanced.
+    fn set_saturation(&mut self, s: numpy::PyReadonlyArray1<'_, f32>) -> PyResult<()> {
+        let s = s
+            .as_slice()
+            .map_err(|e| crate::errors::OutputError::new_err(e.to_string()))?;
+        self.inner
+            .set_saturation(s)
+            .map_err(pyo3::exceptions::PyValueError::new_err)
+    }
+
     /// Water saturation per voxel, 0–1.
     #[getter]
     fn saturation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f32>> {
