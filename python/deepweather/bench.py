@@ -23,26 +23,28 @@ def peak_rss_mb() -> float:
 
 
 def prepare(sim: Simulation) -> None:
-    """Saturates the iron (and the space inside pipes) so the mechanics have work to do."""
-    if hasattr(sim._core, "set_saturation"):
-        s = sim.saturation.copy()
-        m = sim.materials
-        s[(m == MATERIALS.index("iron")) | (m == MATERIALS.index("space"))] = 1.0
-        sim._core.set_saturation(s)
+    """Keeps the iron, its rust and the space inside pipes saturated, so rust keeps growing
+    and the mechanics have work to do (called before each step, outside the timing)."""
+    s = sim.saturation.copy()
+    m = sim.materials
+    wet = (m == MATERIALS.index("iron")) | (m == MATERIALS.index("rust")) | (m == MATERIALS.index("space"))
+    s[wet] = 1.0
+    sim._core.set_saturation(s)
 
 
 def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5) -> dict:
     t0 = time.perf_counter()
     sim = Simulation(scene, threads=threads)
     generate_s = time.perf_counter() - t0
-    prepare(sim)
     for _ in range(warmup):
+        prepare(sim)
         sim.step(1)
     counters0 = sim._core.counters() if hasattr(sim._core, "counters") else {}
     stage0 = sim.stage_seconds()
     step_ms = []
     per_stage = {s: [] for s in STAGES}
     for _ in range(steps):
+        prepare(sim)
         t = time.perf_counter()
         sim.step(1)
         step_ms.append((time.perf_counter() - t) * 1000.0)
