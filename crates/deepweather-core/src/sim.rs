@@ -274,16 +274,7 @@ impl Simulation {
 
     /// Water held in the wall, litres.
     pub fn water_held_l(&self) -> f64 {
-        let v = &self.state.voxels;
-        let vol_l = self.scene.patch.h.powi(3) * 1000.0;
-        let mut total = 0.0;
-        for i in 0..v.len() {
-            if v.flags[i] & FALLEN == 0 {
-                let theta_s = self.materials.by_code(v.material[i]).theta_s;
-                total += v.saturation[i] as f64 * theta_s * vol_l;
-            }
-        }
-        total
+        water::held_l(&self.state.voxels, &self.materials, self.scene.patch.h)
     }
 
     /// Prescribes the saturation of every voxel (tests, benchmarks, experiments). The water

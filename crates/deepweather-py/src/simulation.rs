@@ -23,6 +23,11 @@ fn vec3<'py>(py: Python<'py>, data: &[[f32; 3]]) -> PyResult<Bound<'py, PyArray2
     PyArray1::from_vec(py, flat).reshape([data.len(), 3])
 }
 
+/// Whether each voxel has flag `bit`, as a numpy bool array.
+fn flag_array<'py>(py: Python<'py>, flags: &[u8], bit: u8) -> Bound<'py, PyArray1<bool>> {
+    PyArray1::from_vec(py, flags.iter().map(|f| f & bit != 0).collect())
+}
+
 #[pymethods]
 impl PySimulation {
     /// Generates the wall of `scene` (seed overrides the scene's; threads 0 = scene's).
@@ -187,43 +192,19 @@ impl PySimulation {
     /// Whether each voxel is fixed.
     #[getter]
     fn fixed<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let v: Vec<bool> = self
-            .inner
-            .state
-            .voxels
-            .flags
-            .iter()
-            .map(|f| f & FIXED != 0)
-            .collect();
-        PyArray1::from_vec(py, v)
+        flag_array(py, &self.inner.state.voxels.flags, FIXED)
     }
 
     /// Whether each voxel has fallen.
     #[getter]
     fn fallen<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let v: Vec<bool> = self
-            .inner
-            .state
-            .voxels
-            .flags
-            .iter()
-            .map(|f| f & FALLEN != 0)
-            .collect();
-        PyArray1::from_vec(py, v)
+        flag_array(py, &self.inner.state.voxels.flags, FALLEN)
     }
 
     /// Whether each voxel is loose (cut off from every fixed voxel, not yet fallen).
     #[getter]
     fn loose<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let v: Vec<bool> = self
-            .inner
-            .state
-            .voxels
-            .flags
-            .iter()
-            .map(|f| f & LOOSE != 0)
-            .collect();
-        PyArray1::from_vec(py, v)
+        flag_array(py, &self.inner.state.voxels.flags, LOOSE)
     }
 
     /// The lattice springs between voxels in the wall, each once: a dict of numpy arrays
