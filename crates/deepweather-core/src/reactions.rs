@@ -8,9 +8,10 @@
 //!
 //! - **Corrosion.** An iron voxel with s ≥ `mechanics.reaction_saturation` becomes a rust
 //!   voxel (a corroding iron/rust mix, with rust's stiffness) with g = 1 and e = R − 1, where
-//!   R is rust's `expansion_ratio` (default 3). While it stays wet it corrodes at the
-//!   penetration rate p (`mechanics.corrosion_rate_um_per_year`) × the time acceleration: per
-//!   step a fraction Δf = p·dt·a/h of its iron corrodes and Δg = (R − 1)·Δf moves from e to g.
+//!   R is rust's `expansion_ratio` (default 3). While it holds water it corrodes at the
+//!   penetration rate p (`mechanics.corrosion_rate_um_per_year`) × the time acceleration ×
+//!   min(1, s/reaction_saturation): per step a fraction Δf = p·dt·a·min(1, s/s_r)/h of its
+//!   iron corrodes and Δg = (R − 1)·Δf moves from e to g.
 //!   Corrosion binds `mechanics.corrosion_water_l_per_l` litres of water per litre of iron,
 //!   taken from the voxel's own water (as far as it holds any). Rust keeps its springs to rust
 //!   and iron but loses those to the host (no tensile bond; it pushes through contact).
@@ -131,11 +132,14 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         if vx.material[v] != MaterialId::Rust as u8
             || vx.energy[v] <= 0.0
             || !live(vx.flags[v])
-            || vx.saturation[v] < s_react
+            || vx.saturation[v] <= 0.0
         {
             continue;
         }
-        let dg = ((r_rust - 1.0) * df).min(vx.energy[v] as f64) as f32;
+        // The rate follows the moisture at the steel: full at s ≥ reaction_saturation,
+        // proportional below it (corrosion in porous media slows as the pores dry).
+        let wet = (vx.saturation[v] / s_react).min(1.0) as f64;
+        let dg = ((r_rust - 1.0) * df * wet).min(vx.energy[v] as f64) as f32;
         vx.growth[v] += dg;
         vx.energy[v] -= dg;
         if vx.energy[v] < 0.0 {

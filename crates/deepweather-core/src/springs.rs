@@ -92,7 +92,7 @@ impl PairTable {
     /// (k, ε_b) of the spring between voxels `a` and `b`.
     #[inline]
     pub fn pair(&self, v: &VoxelSet, a: usize, b: usize) -> (f32, f32) {
-        let (ma, mb) = (v.material[a] as usize, v.material[b] as usize);
+        let (ma, mb) = (mech_material(v, a), mech_material(v, b));
         let (mut k, mut eps) = if ma == mb && v.piece[a] == v.piece[b] {
             (self.k_same[ma], self.eps_same[ma])
         } else {
@@ -103,6 +103,19 @@ impl PairTable {
             eps *= self.damage;
         }
         (k, eps)
+    }
+}
+
+/// The material whose stiffness and strength voxel `i` has: a corroding voxel (rust that
+/// still holds iron, energy > 0) is carried by its steel core and counts as iron; fully
+/// corroded rust counts as rust (docs/MODEL.md, "Corroding voxels").
+#[inline]
+pub fn mech_material(v: &VoxelSet, i: usize) -> usize {
+    let m = v.material[i];
+    if m == MaterialId::Rust as u8 && v.energy[i] > 0.0 {
+        MaterialId::Iron as usize
+    } else {
+        m as usize
     }
 }
 
