@@ -196,25 +196,43 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
     dist2(cp, cq) < dmax * dmax
 }
 
-/// Breaks every intact spring crossing segment a–b; returns the ends of those broken.
-fn break_crossing(lattice: &Lattice, voxels: &mut VoxelSet, a: [f32; 3], b: [f32; 3]) -> Vec<u32> {
+/// Breaks every intact spring crossing segment a–b between the crack points of voxels `va`
+/// and `vb` (paper step 3.3); returns the ends of those broken.
+///
+/// A spring crosses the segment when the two come closer than h/2 with both closest points in
+/// the middle 80 % of their lengths. The segment is at most r = 1.5·h long, so the two voxels
+/// are lattice neighbours and a spring crossing the middle of their segment joins two cells
+/// next to both of them: only springs between cells within one cell of both home cells (the
+/// intersection of their 3×3×3 neighbourhoods, 12–27 cells) are tested.
+fn break_crossing(
+    lattice: &Lattice,
+    voxels: &mut VoxelSet,
+    (a, va): ([f32; 3], u32),
+    (b, vb): ([f32; 3], u32),
+) -> Vec<u32> {
     let h = lattice.h as f32;
     let stride = strides(lattice);
-    let lo = [a[0].min(b[0]), a[1].min(b[1]), a[2].min(b[2])];
-    let hi = [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])];
-    let m = lattice.margin as f32;
-    let range = |i: usize, off: f32, n: usize| -> (usize, usize) {
-        let l = ((lo[i] - 1.5 * h) / h + off).floor().max(0.0) as usize;
-        let u = (((hi[i] + 1.5 * h) / h + off).floor().max(0.0) as usize).min(n - 1);
-        (l, u)
+    let ca = lattice.coords(voxels.cell[va as usize] as usize);
+    let cb = lattice.coords(voxels.cell[vb as usize] as usize);
+    let n = [lattice.nx, lattice.ny, lattice.nk()];
+    let (ca, cb) = ([ca.0, ca.1, ca.2], [cb.0, cb.1, cb.2]);
+    let mut lo = [0usize; 3];
+    let mut hi = [0usize; 3];
+    for i in 0..3 {
+        lo[i] = ca[i].max(cb[i]).saturating_sub(1);
+        hi[i] = (ca[i].min(cb[i]) + 1).min(n[i] - 1);
+        if lo[i] > hi[i] {
+            return Vec::new();
+        }
+    }
+    let inside = |cell: usize| {
+        let (x, y, z) = lattice.coords(cell);
+        (lo[0]..=hi[0]).contains(&x) && (lo[1]..=hi[1]).contains(&y) && (lo[2]..=hi[2]).contains(&z)
     };
-    let (x0, x1) = range(0, 0.0, lattice.nx);
-    let (y0, y1) = range(1, 0.0, lattice.ny);
-    let (z0, z1) = range(2, m, lattice.nk());
     let mut ends = Vec::new();
-    for kz in z0..=z1 {
-        for iy in y0..=y1 {
-            for ix in x0..=x1 {
+    for kz in lo[2]..=hi[2] {
+        for iy in lo[1]..=hi[1] {
+            for ix in lo[0]..=hi[0] {
                 let v = lattice.occupancy[lattice.index(ix, iy, kz)];
                 if v == EMPTY {
                     continue;
@@ -224,6 +242,9 @@ fn break_crossing(lattice: &Lattice, voxels: &mut VoxelSet, a: [f32; 3], b: [f32
                     let Some(w) = partner(lattice, voxels, &stride, v, k) else {
                         continue;
                     };
+                    if !inside(voxels.cell[w] as usize) {
+                        continue;
+                    }
                     if segments_cross(a, b, voxels.pos[v], voxels.pos[w], 0.5 * h) {
                         voxels.break_spring(lattice, v as u32, k);
                         ends.push(v as u32);
@@ -295,7 +316,12 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 cs.count -= 1;
             }
             // Step 3.3: springs crossing p–q break.
-            let ends = break_crossing(lattice, voxels, pos, cs.points[q as usize]);
+            let ends = break_crossing(
+                lattice,
+                voxels,
+                (pos, cs.voxel[pi]),
+                (cs.points[q as usize], cs.voxel[q as usize]),
+            );
             let n = ends.len() as u64 / 2;
             events.springs_broken += n;
             events.broken_this_step += n;

@@ -90,7 +90,7 @@ impl PairTable {
     }
 
     /// (k, ε_b) of the spring between voxels `a` and `b`.
-    #[inline]
+    #[inline(always)]
     pub fn pair(&self, v: &VoxelSet, a: usize, b: usize) -> (f32, f32) {
         let (ma, mb) = (mech_material(v, a), mech_material(v, b));
         let (mut k, mut eps) = if ma == mb && v.piece[a] == v.piece[b] {
@@ -313,6 +313,52 @@ fn activate(
     }
 }
 
+/// The movable voxels among `seeds` and their contacts, once each, ascending: [`activate`]
+/// in parallel. Marks are claimed with an atomic swap on the stamps, so each voxel is taken by
+/// exactly one worker; the sort makes the result independent of which one.
+fn activate_all(
+    lattice: &Lattice,
+    voxels: &VoxelSet,
+    stride: &[isize; NEIGHBOURS],
+    stamp: &mut [u32],
+    epoch: u32,
+    seeds: &[u32],
+) -> Vec<u32> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    // SAFETY: AtomicU32 has the size and alignment of u32, and `stamp` is borrowed mutably
+    // for the whole call, so no other access aliases it.
+    let marks: &[AtomicU32] = unsafe { &*(stamp as *mut [u32] as *const [AtomicU32]) };
+    let claim = |w: usize, out: &mut Vec<u32>| {
+        if movable(voxels, w) && marks[w].swap(epoch, Ordering::Relaxed) != epoch {
+            out.push(w as u32);
+        }
+    };
+    let parts: Vec<Vec<u32>> = seeds
+        .par_chunks(1024)
+        .map(|chunk| {
+            let mut out = Vec::with_capacity(chunk.len() * 4);
+            for &v in chunk {
+                let v = v as usize;
+                claim(v, &mut out);
+                let cell = voxels.cell[v] as usize;
+                let at = lattice.coords(cell);
+                for k in 0..NEIGHBOURS {
+                    if let Some(w) = contact(lattice, voxels, stride, cell, at, k) {
+                        claim(w, &mut out);
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let mut all = Vec::with_capacity(parts.iter().map(Vec::len).sum());
+    for p in parts {
+        all.extend_from_slice(&p);
+    }
+    all.par_sort_unstable();
+    all
+}
+
 /// One relaxation update of voxel `v`: its new position and the update's length.
 #[inline]
 #[allow(clippy::too_many_arguments)]
@@ -463,20 +509,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             }
         }
         let epoch = solver.next_epoch();
-        let mut next = Vec::with_capacity(moved.len() * 4);
-        for &v in &moved {
-            activate(
-                lattice,
-                voxels,
-                &stride,
-                &mut solver.stamp,
-                epoch,
-                v as usize,
-                &mut next,
-            );
-        }
-        next.sort_unstable();
-        active = next;
+        active = activate_all(lattice, voxels, &stride, &mut solver.stamp, epoch, &moved);
     }
     solver.residual = active;
     solver.last_sweeps = sweeps;
