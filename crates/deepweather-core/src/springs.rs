@@ -30,6 +30,10 @@ use crate::sim::StepContext;
 use crate::state::State;
 use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
 
+/// The active set grows by the neighbours of the moved voxels every this many sweeps; in
+/// between, only the voxels that moved are updated again.
+const DILATE_EVERY: u32 = 2;
+
 /// Most non-finite reports kept (the count goes on).
 const MAX_REPORTS: usize = 16;
 
@@ -508,8 +512,12 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 }
             }
         }
-        let epoch = solver.next_epoch();
-        active = activate_all(lattice, voxels, &stride, &mut solver.stamp, epoch, &moved);
+        if sweeps % DILATE_EVERY == 0 || moved.len() < 4096 {
+            let epoch = solver.next_epoch();
+            active = activate_all(lattice, voxels, &stride, &mut solver.stamp, epoch, &moved);
+        } else {
+            active = moved;
+        }
     }
     solver.residual = active;
     solver.last_sweeps = sweeps;
