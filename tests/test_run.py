@@ -1,6 +1,7 @@
 """End to end: `deepweather run` writes the documented folder; the GLB is a valid surface."""
 
 import csv
+from pathlib import Path
 import json
 import subprocess
 import sys
@@ -141,3 +142,27 @@ def test_bench_reports_the_documented_fields():
         assert k in d, k
     assert set(d["stage_ms"]) == set(dw.STAGES)
     assert d["voxels"] > 0 and d["steps_per_s"] > 0
+
+
+def test_fallen_pieces_are_written_with_their_fall_times(tmp_path):
+    """A wet pipe pushes cover off: each fallen piece is `fallen/piece_NNNN.glb` (a mesh of its
+    voxels where it fell from) and summary.json gives its step and time, matching stats.csv."""
+    out = tmp_path / "fall"
+    scene = Path(__file__).parent / "fall_scene.toml"
+    subprocess.run([sys.executable, "-m", "deepweather", "run", str(scene), "--out", str(out), "-q"], check=True, capture_output=True)
+    summary = json.load(open(out / "summary.json"))
+    pieces = summary["fallen_pieces"]
+    assert pieces, "the cover should have fallen"
+    assert sorted(p.name for p in (out / "fallen").glob("*.glb")) == [Path(p["file"]).name for p in pieces]
+    assert sum(p["voxels"] for p in pieces) == summary["final"]["fallen_voxels"]
+    rows = list(csv.DictReader(open(out / "stats.csv")))
+    for p in pieces:
+        # The piece fell in step p.step: the row after it counts it, the row before does not.
+        assert float(rows[p["step"] + 1]["fallen_pieces"]) > p["id"] >= float(rows[p["step"]]["fallen_pieces"])
+        assert p["time_s"] == pytest.approx(float(rows[p["step"] + 1]["time_s"]))
+        mesh = trimesh.load(out / p["file"], force="mesh")
+        h = 0.005
+        # Internal faces are left out: at least one voxel's 6 faces, at most 6 per voxel.
+        assert 6 * h * h * 0.99 <= mesh.area <= 6 * h * h * p["voxels"] * 1.01
+        # Outward-facing quads enclosing the piece's voxels (each at its displaced position).
+        assert mesh.volume == pytest.approx(p["voxels"] * h**3, rel=0.05)

@@ -11,7 +11,8 @@ Layout of ``DIR``:
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``checkpoint.ckpt`` — the last checkpoint (every ``simulation.checkpoint_every`` steps, on
   interrupt and at the end);
-- ``summary.json`` — totals and timings of the run.
+- ``fallen/piece_NNNN.glb`` — each fallen piece where it fell from, written in the step it fell;
+- ``summary.json`` — totals and timings of the run, and each fallen piece's step, time and file.
 
 Every file appears complete or not at all: it is written aside and renamed into place.
 """
@@ -209,6 +210,21 @@ def resume(
     return _drive(sim, scene, out, scene.steps, frames, progress, console, generate_s=0.0, outputs=outputs or SnapshotOutputs())
 
 
+def piece_name(piece: int) -> str:
+    """File name of fallen piece ``piece`` in ``DIR/fallen``."""
+    return f"piece_{piece:04d}.glb"
+
+
+def write_fallen_pieces(sim: Simulation, out: Path, start: int, end: int, outputs: SnapshotOutputs) -> int:
+    """Writes fallen pieces ``start``..``end`` as ``DIR/fallen/piece_NNNN.glb`` (each where it fell
+    from, atomically); returns ``end``."""
+    folder = out / "fallen"
+    folder.mkdir(exist_ok=True)
+    for piece in range(start, end):
+        _atomic(folder / piece_name(piece), lambda p, piece=piece: sim._core.export_piece_glb(piece, str(p)) or True)
+    return end
+
+
 def _drive(
     sim: Simulation,
     scene: Scene,
@@ -237,6 +253,8 @@ def _drive(
     t_start = time.perf_counter()
     step_ms: list[float] = []
     start_step = sim.step_index
+    # Pieces that fell before the checkpoint were written by the run that made it.
+    pieces_written = int(sim.stats()["fallen_pieces"])
     try:
         with open(out / "stats.csv", "a", newline="") as f:
             writer = csv.writer(f)
@@ -255,7 +273,10 @@ def _drive(
                     t0 = time.perf_counter()
                     sim.step(1)
                     step_ms.append((time.perf_counter() - t0) * 1000.0)
-                    writer.writerow(_fmt(sim.stats().values()))
+                    row = sim.stats()
+                    writer.writerow(_fmt(row.values()))
+                    if int(row["fallen_pieces"]) > pieces_written:
+                        pieces_written = write_fallen_pieces(sim, out, pieces_written, int(row["fallen_pieces"]), outputs)
                     k = sim.step_index
                     if k % every == 0 or k == total:
                         frames += write_snapshot(sim, out, outputs)
@@ -297,6 +318,16 @@ def _drive(
         "final": final,
         "frames": frames,
         "outputs_skipped": outputs.skipped,
+        "fallen_pieces": [
+            {
+                "id": int(p["id"]),
+                "step": int(p["step"]),
+                "time_s": float(p["time_s"]),
+                "voxels": int(len(p["voxels"])),
+                "file": f"fallen/{piece_name(int(p['id']))}",
+            }
+            for p in sim._core.fallen_pieces()
+        ],
         "digest": sim.digest(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }

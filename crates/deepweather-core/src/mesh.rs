@@ -85,18 +85,50 @@ pub fn surface_mesh(
     voxels: &VoxelSet,
     include: impl Fn(usize) -> bool,
 ) -> Vec<MaterialMesh> {
+    faces_mesh(
+        lattice,
+        voxels,
+        (0..voxels.len()).filter(|&v| include(v)),
+        |v, k| face_visible(lattice, voxels, v, k, &include),
+    )
+}
+
+/// The surface mesh of the voxels `ids` (any order) as one body: a face is drawn unless the
+/// home cell beyond it holds another of `ids`. Works for fallen pieces, whose voxels have left
+/// the occupancy grid and lost their springs.
+pub fn piece_surface_mesh(lattice: &Lattice, voxels: &VoxelSet, ids: &[u32]) -> Vec<MaterialMesh> {
+    let cells: std::collections::HashSet<u32> =
+        ids.iter().map(|&v| voxels.cell[v as usize]).collect();
+    faces_mesh(
+        lattice,
+        voxels,
+        ids.iter().map(|&v| v as usize),
+        |v, k| match lattice.neighbour(voxels.cell[v] as usize, k) {
+            None => true,
+            Some(n) => !cells.contains(&(n as u32)),
+        },
+    )
+}
+
+/// Quads of the visible faces (`visible(v, k)`, k < 6) of voxels `ids`, one mesh per material.
+fn faces_mesh(
+    lattice: &Lattice,
+    voxels: &VoxelSet,
+    ids: impl Iterator<Item = usize>,
+    visible: impl Fn(usize, usize) -> bool,
+) -> Vec<MaterialMesh> {
     let h = lattice.h as f32;
     let mut meshes: Vec<MaterialMesh> = (0..MATERIAL_COUNT)
         .map(|_| MaterialMesh::default())
         .collect();
-    for v in 0..voxels.len() {
+    for v in ids {
         let m = voxels.material[v] as usize;
-        if !include(v) || m == MaterialId::Space as usize {
+        if m == MaterialId::Space as usize {
             continue;
         }
         let p = voxels.pos[v];
         for (k, corners) in FACE_CORNERS.iter().enumerate() {
-            if !face_visible(lattice, voxels, v, k, &include) {
+            if !visible(v, k) {
                 continue;
             }
             let mesh = &mut meshes[m];

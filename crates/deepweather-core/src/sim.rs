@@ -506,10 +506,8 @@ impl Simulation {
         let Some(p) = self.state.pieces.fallen.get(piece) else {
             return Ok(false);
         };
-        let member: std::collections::HashSet<u32> = p.voxels.iter().copied().collect();
-        let meshes = crate::mesh::surface_mesh(&self.state.lattice, &self.state.voxels, |v| {
-            member.contains(&(v as u32))
-        });
+        let meshes =
+            crate::mesh::piece_surface_mesh(&self.state.lattice, &self.state.voxels, &p.voxels);
         crate::mesh::write_glb(path, &meshes)?;
         Ok(true)
     }
