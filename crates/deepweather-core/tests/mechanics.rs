@@ -60,10 +60,15 @@ fn sim(text: &str, overrides: &[(&str, &str)], threads: usize) -> Simulation {
 
 /// Keeps the iron and rust voxels with y in [y0, y1] (m) saturated: a wet stretch of pipe.
 fn wet_pipe(sim: &mut Simulation, y0: f32, y1: f32) {
+    wet_pipe_along(sim, 1, y0, y1);
+}
+
+/// Keeps the iron and rust voxels with coordinate `axis` in [y0, y1] (m) saturated.
+fn wet_pipe_along(sim: &mut Simulation, axis: usize, y0: f32, y1: f32) {
     let v = &mut sim.state.voxels;
     for i in 0..v.len() {
         let m = v.material[i];
-        let y = v.pos[i][1];
+        let y = v.pos[i][axis];
         if (m == MaterialId::Iron as u8 || m == MaterialId::Rust as u8) && y >= y0 && y <= y1 {
             v.saturation[i] = 1.0;
         }
@@ -323,35 +328,67 @@ fn relaxation_stays_finite_and_bounded() {
     assert!(stat(&s, "max_displacement_m") < 0.5);
 }
 
-/// 10,000 steps of `standard-wall` with a wet stretch of its iron pipe: no non-finite value,
-/// bounded kinetic energy. Ignored by default: it takes minutes in release.
+/// 10,000 steps of `standard-wall` (rain, a wet stretch of its iron pipe, all nine stages) at
+/// a coarser voxel (h = 11 mm, 121k voxels, so that it runs in minutes): no non-finite value is
+/// produced or reported, and the quasi-static kinetic energy stays below that of every voxel
+/// moving h per step, Σ ½·m·(h/dt)². Damage must happen (springs break, voxels fall), or the
+/// test proves nothing. `standard_wall_full_size_ten_thousand_steps` is the full-size run.
+#[test]
+fn standard_wall_ten_thousand_steps_stay_finite() {
+    ten_thousand_steps(&[("patch.h", "0.011")]);
+}
+
+/// The same at the preset's own 5.5 mm voxel (968k voxels): about an hour in release.
 #[test]
 #[ignore]
-fn standard_wall_ten_thousand_steps_stay_finite() {
-    let mut s = sim(preset("standard-wall").unwrap(), &[], 0);
-    let bound = 1.0;
+fn standard_wall_full_size_ten_thousand_steps() {
+    ten_thousand_steps(&[]);
+}
+
+fn ten_thousand_steps(overrides: &[(&str, &str)]) {
+    let mut s = sim(preset("standard-wall").unwrap(), overrides, 0);
+    let h = s.scene.patch.h;
+    let dt = s.scene.simulation.dt;
+    let m = s.materials.get(MaterialId::Brick).density_kg_m3 * h.powi(3);
+    let bound = s.state.voxels.len() as f64 * 0.5 * m * (h / dt).powi(2);
+    let mut ke_max = 0.0f64;
     for step in 0..10_000u32 {
         if step % 10 == 0 {
-            wet_pipe(&mut s, 0.3, 0.6);
+            // A leak: 0.3 m of the pipe (along x) kept wet.
+            wet_pipe_along(&mut s, 0, 0.3, 0.6);
         }
         s.step();
         let ke = stat(&s, "kinetic_energy_j");
-        assert!(ke.is_finite() && ke < bound, "step {step}: KE {ke}");
-        if step % 500 == 0 {
-            let t = &s.times.last;
+        assert!(
+            ke.is_finite() && ke < bound,
+            "step {step}: KE {ke} J (bound {bound})"
+        );
+        ke_max = ke_max.max(ke);
+        if step % 1000 == 0 {
             println!(
-                "step {step}: broken {} fallen {} rust {:.3} L; ms {:?}",
+                "step {step}: broken {} fallen {} rust {:.3} L KE {ke:.3e} J; ms {:?}",
                 stat(&s, "springs_broken"),
                 stat(&s, "fallen_voxels"),
                 stat(&s, "rust_volume_l"),
-                t.iter()
+                s.times
+                    .last
+                    .iter()
                     .map(|d| (d.as_secs_f64() * 1e4).round() / 10.0)
                     .collect::<Vec<_>>()
             );
         }
     }
-    assert!(s.state.voxels.pos.iter().flatten().all(|x| x.is_finite()));
+    println!("largest KE {ke_max:.3e} J, bound {bound:.3e} J");
+    let v = &s.state.voxels;
+    assert!(v.pos.iter().flatten().all(|x| x.is_finite()));
+    assert!(v
+        .saturation
+        .iter()
+        .chain(&v.growth)
+        .chain(&v.energy)
+        .all(|x| x.is_finite()));
     assert_eq!(s.nonfinite_reports().0, 0);
+    assert!(stat(&s, "springs_broken") > 0.0 && stat(&s, "fallen_voxels") > 0.0);
 }
 
 /// Thicker cover delays cracking: the rust volume produced (beyond the iron it replaced) at the
