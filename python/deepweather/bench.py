@@ -3,6 +3,12 @@
 The scenario is a preset (default ``standard-wall``) whose iron starts saturated, so that rust
 grows, the plaster cracks and pieces fall within the measured steps, while rain keeps the
 water stage busy. Results are printed as a table or one JSON object.
+
+Rates come from the core's work counters (``Simulation.counters``), each given per second of
+its own stage's time (``*_per_s``: the kernel's rate) and per second of the whole step
+(``*_per_s_of_step``: what it means for the run). ``stage_floor_ms`` is each stage's
+memory-bandwidth floor: the bytes its active set touches per step (the byte model of
+``STAGE_BYTES`` over the counters, docs/PERFORMANCE.md) over a measured bandwidth.
 """
 
 from __future__ import annotations
@@ -32,14 +38,53 @@ def prepare(sim: Simulation) -> None:
     sim._core.set_saturation(s)
 
 
-def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5) -> dict:
+def bandwidth(threads: int | None = None, mib: int = 256, repeats: int = 5) -> dict:
+    """STREAM-like memory bandwidth of this machine (copy, scale, add, triad over f64 arrays
+    of ``mib`` MiB each, best of ``repeats``), GB/s, with ``threads`` workers."""
+    return dict(_core.bandwidth(threads=threads or 0, mib=mib, repeats=repeats))
+
+
+# The byte model of docs/PERFORMANCE.md: bytes each stage moves per unit of counted work,
+# (counter, bytes per count). Stages whose active sets are tiny in the scenario (reactions,
+# expansion, connectivity, growth, falling) are not modelled: their floor is ~0.
+STAGE_BYTES: dict[str, tuple[tuple[str, float], ...]] = {
+    # A particle-step reads and writes its particle (pos, vel, water, cell, flags: ~40 B); a
+    # hop reads the cell's occupancy, the voxel's material/flags/saturation and the six face
+    # neighbours' occupancy and material (~40 B); a continuum cell update reads θ_r, e^{Bθ}
+    # and the material of the cell (17 B; neighbours come from cache), writes the next θ_r
+    # (8 B) and copies it back (16 B): 41 B.
+    "water": (("particles_processed", 40.0), ("hops", 40.0), ("continuum_cell_updates", 41.0)),
+    # A spring evaluation gathers the neighbour's occupancy (4), mask (4), material and flags
+    # (2), piece (4), position (12) and rest scale (4): 30 B, an upper bound on DRAM traffic
+    # (neighbouring voxels share cache lines).
+    "springs": (("spring_updates", 30.0),),
+    # Breakage checks the 18 springs of every voxel the solver moved, 30 B each.
+    "breakage": (("touched_voxels", 18 * 30.0),),
+    # Cracks hash every crack point (12 B position + 4 B crack + ~16 B of hash entry).
+    "cracks": (("crack_points", 32.0),),
+}
+
+
+def stage_floors_ms(delta: dict, steps: int, bw_gb_s: float, full_pass_bytes: float) -> dict:
+    """Per-stage memory-bandwidth floor, ms per step: modelled bytes touched per step over the
+    bandwidth ``bw_gb_s``; ``full_pass`` is one pass over the whole state."""
+    out = {}
+    for s in STAGES:
+        b = sum(delta.get(c, 0) * per for c, per in STAGE_BYTES.get(s, ())) / max(steps, 1)
+        out[s] = b / (bw_gb_s * 1e9) * 1000.0
+    out["full_pass"] = full_pass_bytes / (bw_gb_s * 1e9) * 1000.0
+    return out
+
+
+def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5, bw_gb_s: float | None = None) -> dict:
+    """Times ``steps`` steps of ``scene`` after ``warmup`` steps; see the module doc."""
     t0 = time.perf_counter()
     sim = Simulation(scene, threads=threads)
     generate_s = time.perf_counter() - t0
     for _ in range(warmup):
         prepare(sim)
         sim.step(1)
-    counters0 = sim._core.counters() if hasattr(sim._core, "counters") else {}
+    counters0 = sim._core.counters()
     stage0 = sim.stage_seconds()
     step_ms = []
     per_stage = {s: [] for s in STAGES}
@@ -52,11 +97,16 @@ def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: in
         for s in STAGES:
             per_stage[s].append(row[f"ms_{s}"])
     total_s = sum(step_ms) / 1000.0
-    counters = sim._core.counters() if hasattr(sim._core, "counters") else {}
+    counters = sim._core.counters()
     delta = {k: counters[k] - counters0.get(k, 0) for k in counters}
     stats = sim.stats()
     stage_total = sim.stage_seconds()
-    return {
+    stage_s = {s: stage_total[s] - stage0[s] for s in STAGES}
+
+    def rate(n: float, seconds: float) -> float | None:
+        return n / seconds if seconds > 0 else None
+
+    r = {
         "scene": scene.source,
         "threads": sim.threads,
         "voxels": sim.voxel_count,
@@ -68,13 +118,25 @@ def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: in
         "max_step_ms": float(np.max(step_ms)),
         "stage_ms": {s: float(np.mean(per_stage[s])) for s in STAGES},
         "stage_median_ms": {s: float(np.median(per_stage[s])) for s in STAGES},
-        "stage_total_s": {s: stage_total[s] - stage0[s] for s in STAGES},
-        "particles_per_s": delta.get("particles_processed", 0) / total_s if "particles_processed" in delta else None,
-        "spring_updates_per_s": delta.get("spring_updates", 0) / total_s if "spring_updates" in delta else None,
+        "stage_p99_ms": {s: float(np.percentile(per_stage[s], 99)) for s in STAGES},
+        "stage_total_s": stage_s,
+        # Per second of the stage's own time (the kernel's rate) …
+        "particles_per_s": rate(delta["particles_processed"], stage_s["water"]),
+        "spring_updates_per_s": rate(delta["spring_updates"], stage_s["springs"]),
+        "voxel_updates_per_s": rate(delta["voxel_updates"], stage_s["springs"]),
+        "continuum_cell_updates_per_s": rate(delta["continuum_cell_updates"], stage_s["water"]),
+        # … and per second of the whole step.
+        "particles_per_s_of_step": rate(delta["particles_processed"], total_s),
+        "spring_updates_per_s_of_step": rate(delta["spring_updates"], total_s),
         "counters": delta,
         "generate_s": generate_s,
+        "core_generate_s": sim.generate_s,
         "peak_rss_mb": peak_rss_mb(),
         "bytes_per_voxel": sim.bytes_per_voxel,
         "final": {k: stats[k] for k in ("springs_broken", "cracks", "fallen_voxels", "created_voxels") if k in stats},
         "digest": sim.digest(),
     }
+    if bw_gb_s and bw_gb_s > 0:
+        r["bandwidth_gb_s"] = bw_gb_s
+        r["stage_floor_ms"] = stage_floors_ms(delta, steps, bw_gb_s, sim.bytes_per_voxel * sim.voxel_count)
+    return r

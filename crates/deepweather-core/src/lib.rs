@@ -22,10 +22,12 @@
 //! Units are SI inside (m, s, kg, Pa, °C); rain intensity in mm/h. Patch axes: x across,
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
+pub mod bandwidth;
 pub mod breakage;
 pub mod calibrate;
 pub mod checkpoint;
 pub mod climate;
+pub mod components;
 pub mod connectivity;
 pub mod cracks;
 pub mod digest;

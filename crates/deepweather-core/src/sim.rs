@@ -8,7 +8,7 @@ use crate::generator::{generate, Layout};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::{PhaseParams, Scene};
 use crate::state::{EventCounters, State, WaterLedger};
-use crate::stats::{StageTimes, STAGES};
+use crate::stats::{StageTimes, WorkCounters, STAGES};
 use crate::voxel::FALLEN;
 use crate::{
     breakage, connectivity, cracks, digest, expansion, falling, growth, reactions, springs, water,
@@ -73,8 +73,27 @@ pub struct Simulation {
     pub times: StageTimes,
     /// Seconds spent generating the wall.
     pub generate_s: f64,
+    /// Work done by the stages (not checkpointed; see [`WorkCounters`]).
+    pub counters: WorkCounters,
     pool: rayon::ThreadPool,
 }
+
+/// A stage of the loop: `run(&mut State, &StepContext)`.
+pub type StageFn = fn(&mut State, &StepContext);
+
+/// The nine stage functions in loop order, as [`Simulation::step`] calls them (benchmarks,
+/// [`Simulation::run_stage`]).
+pub const STAGE_FNS: [StageFn; 9] = [
+    water::run,
+    reactions::run,
+    expansion::run,
+    springs::run,
+    breakage::run,
+    cracks::run,
+    connectivity::run,
+    growth::run,
+    falling::run,
+];
 
 /// Bytes of memory available to this process, where the OS tells (Linux `MemAvailable`).
 pub fn available_memory_bytes() -> Option<u64> {
@@ -143,6 +162,7 @@ impl Simulation {
             time_s: 0.0,
             times: StageTimes::default(),
             generate_s,
+            counters: WorkCounters::default(),
             pool,
         })
     }
@@ -184,6 +204,7 @@ impl Simulation {
             time_s: snap.time_s,
             times: StageTimes::default(),
             generate_s: 0.0,
+            counters: WorkCounters::default(),
             pool,
         })
     }
@@ -236,6 +257,7 @@ impl Simulation {
             phase_index,
             seed: self.scene.simulation.seed,
         };
+        let water_before = self.state.moisture.counters;
         let state = &mut self.state;
         let times = &mut self.times;
         self.pool.install(|| {
@@ -256,8 +278,34 @@ impl Simulation {
                 times.record(i, t0.elapsed());
             }
         });
+        self.counters.add_step(&self.state, &water_before);
         self.step_index += 1;
         self.time_s += dt;
+    }
+
+    /// Runs stage `stage` (0–8, [`STAGES`] order) alone, at the current step and time,
+    /// in the simulation's thread pool; returns its wall-clock time. Time does not advance and
+    /// the timers and counters are left alone: for benchmarks and experiments (e.g. one water
+    /// transport step on a prepared field), not for runs.
+    pub fn run_stage(&mut self, stage: usize) -> std::time::Duration {
+        let (phase_index, phase) = phase_at(&self.scene.climate, self.time_s);
+        let ctx = StepContext {
+            scene: &self.scene,
+            materials: &self.materials,
+            step: self.step_index,
+            time_s: self.time_s,
+            dt: self.scene.simulation.dt,
+            phase,
+            phase_index,
+            seed: self.scene.simulation.seed,
+        };
+        let state = &mut self.state;
+        let f = STAGE_FNS[stage];
+        self.pool.install(|| {
+            let t0 = Instant::now();
+            f(state, &ctx);
+            t0.elapsed()
+        })
     }
 
     /// Voxels of each material still in the wall.

@@ -19,6 +19,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulation::stage_names, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::material_looks, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::neighbour_offsets, m)?)?;
+    m.add_function(wrap_pyfunction!(simulation::bandwidth, m)?)?;
     m.add_function(wrap_pyfunction!(water::calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(water::validate_moisture, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -335,6 +335,32 @@ impl PySimulation {
             .collect()
     }
 
+    /// Work done by the stages since the simulation was created or resumed (not
+    /// checkpointed): a dict of counts — `steps`, `sweeps`, `voxel_updates`, `spring_updates`
+    /// (spring evaluations of the solver), `particles_processed`, `hops`, `flight_substeps`,
+    /// `continuum_cell_updates`, `continuum_substeps`.
+    fn counters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (k, v) in self.inner.counters.fields() {
+            d.set_item(k, v)?;
+        }
+        Ok(d)
+    }
+
+    /// Runs one stage (a name from `stage_names()`) alone at the current step, with the GIL
+    /// released; time does not advance. Returns its wall-clock time, s. For benchmarks and
+    /// experiments, not for runs.
+    fn run_stage(&mut self, py: Python<'_>, stage: &str) -> PyResult<f64> {
+        let i = STAGES.iter().position(|s| *s == stage).ok_or_else(|| {
+            pyo3::exceptions::PyValueError::new_err(format!(
+                "unknown stage `{stage}`; known: {}",
+                STAGES.join(", ")
+            ))
+        })?;
+        let sim = &mut self.inner;
+        Ok(py.allow_threads(|| sim.run_stage(i)).as_secs_f64())
+    }
+
     /// State digest as 16 hex digits.
     fn digest(&self) -> String {
         format!("{:016x}", self.inner.digest())
@@ -392,4 +418,21 @@ pub fn material_looks() -> Vec<(&'static str, [f32; 3], f32, f32)> {
 #[pyfunction]
 pub fn neighbour_offsets() -> Vec<[i32; 3]> {
     deepweather_core::lattice::OFFSETS.to_vec()
+}
+
+/// STREAM-like memory bandwidth of this machine: copy, scale, add and triad over arrays of
+/// `mib` MiB with `threads` workers (0 = all cores), best of `repeats`; (name, value) pairs,
+/// GB/s, plus `elements` and `threads`.
+#[pyfunction]
+#[pyo3(signature = (threads = 0, mib = 256, repeats = 5))]
+pub fn bandwidth(py: Python<'_>, threads: usize, mib: usize, repeats: usize) -> Vec<(&'static str, f64)> {
+    let b = py.allow_threads(|| deepweather_core::bandwidth::measure(mib, threads, repeats));
+    vec![
+        ("copy_gb_s", b.copy_gb_s),
+        ("scale_gb_s", b.scale_gb_s),
+        ("add_gb_s", b.add_gb_s),
+        ("triad_gb_s", b.triad_gb_s),
+        ("elements", b.elements as f64),
+        ("threads", b.threads as f64),
+    ]
 }
