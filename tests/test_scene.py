@@ -96,7 +96,7 @@ def test_override_errors_name_the_flag():
 
 def test_every_preset_loads_and_lists():
     names = dw.presets.names()
-    assert names == ["standard-wall", "rust-pipe", "plaster-on-brick", "ice-wall", "small-wall"]
+    assert names == ["standard-wall", "rust-pipe", "plaster-on-brick", "ice-wall", "small-wall", "large-wall"]
     for name in names:
         assert dw.presets.load(name).description
 

@@ -76,7 +76,7 @@ def stage_floors_ms(delta: dict, steps: int, bw_gb_s: float, full_pass_bytes: fl
     return out
 
 
-def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5, bw_gb_s: float | None = None) -> dict:
+def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5) -> dict:
     """Times ``steps`` steps of ``scene`` after ``warmup`` steps; see the module doc."""
     t0 = time.perf_counter()
     sim = Simulation(scene, threads=threads)
@@ -136,7 +136,4 @@ def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: in
         "final": {k: stats[k] for k in ("springs_broken", "cracks", "fallen_voxels", "created_voxels") if k in stats},
         "digest": sim.digest(),
     }
-    if bw_gb_s and bw_gb_s > 0:
-        r["bandwidth_gb_s"] = bw_gb_s
-        r["stage_floor_ms"] = stage_floors_ms(delta, steps, bw_gb_s, sim.bytes_per_voxel * sim.voxel_count)
     return r

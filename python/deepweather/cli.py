@@ -211,30 +211,57 @@ def bench(
     steps: int = typer.Option(200, "--steps", min=1, help="Steps to time."),
     threads: Optional[int] = typer.Option(None, "--threads", min=0, help="Worker threads (0 = all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    peers: bool = typer.Option(False, "--peers", help="Also time our connected components, marching cubes and continuum moisture step against cc3d, scikit-image and numpy on the same data."),
+    bandwidth: bool = typer.Option(False, "--bandwidth", help="Also measure the memory bandwidth (STREAM copy/triad) and each stage's bandwidth floor."),
     set_: Optional[List[str]] = SetOpt,
 ):
     """Time a fixed scenario (rust growth, cracking, falls) stage by stage."""
+    from deepweather.bench import bandwidth as measure_bandwidth
     from deepweather.bench import bench as run_bench
+    from deepweather.bench import stage_floors_ms
 
-    r = run_bench(load_scene(scene, set_), steps=steps, threads=threads)
+    sc = load_scene(scene, set_)
+    r = run_bench(sc, steps=steps, threads=threads)
+    bw = None
+    if bandwidth:  # after the bench, so that its arrays do not count in peak_rss_mb
+        bw = measure_bandwidth(threads)
+        r["bandwidth"] = bw
+        r["stage_floor_ms"] = stage_floors_ms(r["counters"], r["steps"], bw["triad_gb_s"], r["bytes_per_voxel"] * r["voxels"])
+    if peers:
+        from deepweather.peers import peers as run_peers
+
+        r["peers"] = run_peers(sc, threads=threads)
     if as_json:
         print(json.dumps(r))
         return
     t = Table(title=f"{r['scene']}: {r['voxels']:,} voxels, {r['springs']:,} springs, {r['threads']} threads, {r['steps']} steps")
     t.add_column("measure")
     t.add_column("value", justify="right")
+    t.add_column("floor", justify="right")
     fmt = lambda v, f: "–" if v is None else format(v, f)
-    t.add_row("steps/s", fmt(r["steps_per_s"], ",.1f"))
-    t.add_row("median step", fmt(r["median_step_ms"], ".2f") + " ms")
-    t.add_row("p99 step", fmt(r["p99_step_ms"], ".2f") + " ms")
+    floors = r.get("stage_floor_ms", {})
+    t.add_row("steps/s", fmt(r["steps_per_s"], ",.1f"), "")
+    t.add_row("median step", fmt(r["median_step_ms"], ".2f") + " ms", "")
+    t.add_row("p99 step", fmt(r["p99_step_ms"], ".2f") + " ms", "")
     for s, ms in r["stage_ms"].items():
-        t.add_row(f"  {s}", f"{ms:.3f} ms")
-    t.add_row("particles/s", fmt(r["particles_per_s"], ",.0f"))
-    t.add_row("spring updates/s", fmt(r["spring_updates_per_s"], ",.3g"))
-    t.add_row("generation", f"{r['generate_s']:.2f} s")
-    t.add_row("peak memory", f"{r['peak_rss_mb']:.0f} MB")
-    t.add_row("bytes/voxel", f"{r['bytes_per_voxel']:.1f}")
+        t.add_row(f"  {s}", f"{ms:.3f} ms", f"{floors[s]:.3f} ms" if s in floors else "")
+    t.add_row("particles/s (water stage)", fmt(r["particles_per_s"], ",.0f"), "")
+    t.add_row("particles/s (whole step)", fmt(r["particles_per_s_of_step"], ",.0f"), "")
+    t.add_row("spring updates/s (springs stage)", fmt(r["spring_updates_per_s"], ",.3g"), "")
+    t.add_row("spring updates/s (whole step)", fmt(r["spring_updates_per_s_of_step"], ",.3g"), "")
+    t.add_row("generation", f"{r['generate_s']:.2f} s", "")
+    t.add_row("peak memory", f"{r['peak_rss_mb']:.0f} MB", "")
+    t.add_row("bytes/voxel", f"{r['bytes_per_voxel']:.1f}", "")
+    if bw:
+        t.add_row("bandwidth (triad / copy)", f"{bw['triad_gb_s']:.1f} / {bw['copy_gb_s']:.1f} GB/s", "")
     out_console.print(t)
+    if peers:
+        p = Table(title="peers (same run, same data): ratio = peer time / our time")
+        for c in ("stage", "ours", "peer", "ratio", "same answer", "peer is"):
+            p.add_column(c, justify="right" if c in ("ours", "peer", "ratio") else "left")
+        for row in r["peers"]:
+            p.add_row(row["stage"], f"{row['ours_ms']:.2f} ms", f"{row['peer_ms']:.2f} ms", f"{row['ratio']:.1f}×", "yes" if row["agree"] else "NO", row["peer"])
+        out_console.print(p)
 
 
 # `deepweather building` lives with its logic in building.py (issue #7).

@@ -125,7 +125,11 @@ where
     T: Copy + PartialEq + Default + Send + Sync,
 {
     let [nx, ny, nz] = dims;
-    assert_eq!(grid.len(), nx * ny * nz, "grid size does not match its dims");
+    assert_eq!(
+        grid.len(),
+        nx * ny * nz,
+        "grid size does not match its dims"
+    );
     if grid.is_empty() {
         return Labels {
             labels: Vec::new(),
@@ -194,7 +198,15 @@ where
         let with = |yy: usize, zz: usize, widen: u32, parent: &mut [u32]| {
             let (b0, b1) = row(yy, zz);
             if b0 < b1 {
-                unite_rows(parent, base, cur, a0 as u32, &runs[b0..b1], b0 as u32, widen);
+                unite_rows(
+                    parent,
+                    base,
+                    cur,
+                    a0 as u32,
+                    &runs[b0..b1],
+                    b0 as u32,
+                    widen,
+                );
             }
         };
         if y > 0 {
@@ -248,7 +260,15 @@ where
             let mut with = |yy: usize, widen: u32| {
                 let (b0, b1) = row(yy, z0 - 1);
                 if b0 < b1 {
-                    unite_rows(&mut parent, 0, cur, a0 as u32, &runs[b0..b1], b0 as u32, widen);
+                    unite_rows(
+                        &mut parent,
+                        0,
+                        cur,
+                        a0 as u32,
+                        &runs[b0..b1],
+                        b0 as u32,
+                        widen,
+                    );
                 }
             };
             with(y, w_face);
@@ -346,7 +366,10 @@ mod tests {
     #[test]
     fn matches_flood_fill_on_random_grids() {
         let mut rng = crate::rng::Rng::new(7, crate::rng::Stream::Generator, 0, 0);
-        for (trial, d) in [[7, 5, 3], [16, 9, 70], [1, 1, 40], [33, 2, 65]].iter().enumerate() {
+        for (trial, d) in [[7, 5, 3], [16, 9, 70], [1, 1, 40], [33, 2, 65]]
+            .iter()
+            .enumerate()
+        {
             let n = d[0] * d[1] * d[2];
             for density in [0.3, 0.6, 0.9] {
                 let g: Vec<u8> = (0..n)

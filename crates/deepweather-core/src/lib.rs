@@ -37,6 +37,7 @@ pub mod falling;
 pub mod generator;
 pub mod growth;
 pub mod lattice;
+pub mod marching_cubes;
 pub mod material;
 pub mod mesh;
 pub mod particles;
@@ -61,7 +62,7 @@ pub use state::State;
 pub use voxel::VoxelSet;
 
 /// The presets shipped with deepweather: (name, TOML text).
-pub const PRESETS: [(&str, &str); 5] = [
+pub const PRESETS: [(&str, &str); 6] = [
     (
         "standard-wall",
         include_str!("../../../examples/scenes/standard-wall.toml"),
@@ -81,6 +82,10 @@ pub const PRESETS: [(&str, &str); 5] = [
     (
         "small-wall",
         include_str!("../../../examples/scenes/small-wall.toml"),
+    ),
+    (
+        "large-wall",
+        include_str!("../../../examples/scenes/large-wall.toml"),
     ),
 ];
 

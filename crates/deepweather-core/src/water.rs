@@ -1267,3 +1267,77 @@ pub fn held_l(voxels: &VoxelSet, materials: &MaterialTable, h: f64) -> f64 {
     }
     total
 }
+
+/// Everything the continuum transport (`diffusion` mode) reads at the start of a step, as
+/// flat arrays: for re-implementing the same scheme elsewhere (the numpy peer of
+/// `deepweather bench --peers`) and comparing it cell by cell.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ContinuumInputs {
+    /// Lattice (nx, ny, nk) and spacing h, m; step length dt, s.
+    pub dims: [usize; 3],
+    pub h: f64,
+    pub dt: f64,
+    /// Per cell: material code of the porous voxel homed there, or 255 (no water).
+    pub cell_mat: Vec<u8>,
+    /// Per cell: relative water content θ_r (0 where no water).
+    pub theta_r: Vec<f64>,
+    /// Per material code: θ_s, θ_i, Δθ (floored at 1e-12), D₀ (m²/s), B, porous, film.
+    pub theta_s: Vec<f64>,
+    pub theta_i: Vec<f64>,
+    pub delta_theta: Vec<f64>,
+    pub d0_m2_s: Vec<f64>,
+    pub b: Vec<f64>,
+    pub porous: Vec<bool>,
+    pub film: Vec<bool>,
+    /// Per face column ix + nx·iy: kz of the first cell holding a voxel (u32::MAX: none)
+    /// and the rain weight.
+    pub landing: Vec<u32>,
+    pub weight: Vec<f32>,
+    /// Rain flux through the face, m/s, and whether it rains on the patch.
+    pub q_m_s: f64,
+    pub raining: bool,
+    /// Wet region of the last step: [lo, hi) per axis (x, y, kz).
+    pub wet: Option<CellBox>,
+}
+
+/// The inputs of the continuum transport for the step at `time_s` (see [`ContinuumInputs`]).
+pub fn continuum_inputs(state: &mut State, scene: &Scene, time_s: f64) -> ContinuumInputs {
+    let (_, phase) = crate::climate::phase_at(&scene.climate, time_s);
+    let rain = face_rain(phase, &scene.rain);
+    refresh_geometry(state);
+    let (lat, v, ms) = (&state.lattice, &state.voxels, &state.moisture);
+    let mut out = ContinuumInputs {
+        dims: [lat.nx, lat.ny, lat.nk()],
+        h: lat.h,
+        dt: scene.simulation.dt,
+        cell_mat: vec![NO_WATER; lat.cells()],
+        theta_r: vec![0.0; lat.cells()],
+        landing: ms.landing.clone(),
+        weight: ms.weight.clone(),
+        q_m_s: rain.intensity_mm_h / 3.6e6,
+        raining: rain.intensity_mm_h > 0.0 && ms.area_m2 > 0.0,
+        wet: ms.wet,
+        ..Default::default()
+    };
+    for p in &ms.params {
+        out.theta_s.push(p.theta_s);
+        out.theta_i.push(p.theta_i);
+        out.delta_theta.push(p.delta_theta.max(1e-12));
+        out.d0_m2_s.push(p.d0_m2_s);
+        out.b.push(p.b);
+        out.porous.push(p.porous);
+        out.film.push(p.film);
+    }
+    for (c, &w) in lat.occupancy.iter().enumerate() {
+        if w == EMPTY || v.flags[w as usize] & FALLEN != 0 {
+            continue;
+        }
+        let m = v.material[w as usize] as usize;
+        if ms.params[m].porous {
+            out.cell_mat[c] = m as u8;
+            out.theta_r[c] = (v.saturation[w as usize] as f64 * out.theta_s[m] - out.theta_i[m])
+                / out.delta_theta[m];
+        }
+    }
+    out
+}

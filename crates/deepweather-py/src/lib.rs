@@ -1,9 +1,13 @@
 //! Python bindings of `deepweather-core`: thin wrappers, numpy arrays across the boundary,
-//! typed exceptions. One file per domain: `scene.rs`, `simulation.rs`, `water.rs`, `errors.rs`.
+//! typed exceptions. One file per domain: `scene.rs`, `simulation.rs`, `water.rs`, `errors.rs`,
+//! and the grid tools `components.rs`, `marching_cubes.rs`, `bandwidth.rs`.
 
 use pyo3::prelude::*;
 
+mod bandwidth;
+mod components;
 mod errors;
+mod marching_cubes;
 mod scene;
 mod simulation;
 mod water;
@@ -19,7 +23,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulation::stage_names, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::material_looks, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::neighbour_offsets, m)?)?;
-    m.add_function(wrap_pyfunction!(simulation::bandwidth, m)?)?;
+    m.add_function(wrap_pyfunction!(bandwidth::bandwidth, m)?)?;
+    m.add_function(wrap_pyfunction!(components::connected_components, m)?)?;
+    m.add_function(wrap_pyfunction!(marching_cubes::marching_cubes, m)?)?;
     m.add_function(wrap_pyfunction!(water::calibrate, m)?)?;
     m.add_function(wrap_pyfunction!(water::validate_moisture, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -361,6 +361,38 @@ impl PySimulation {
         Ok(py.allow_threads(|| sim.run_stage(i)).as_secs_f64())
     }
 
+    /// What the continuum transport (`diffusion` mode) reads at the start of the next step,
+    /// for re-implementing the scheme and comparing: a dict with `dims` (nx, ny, nk), `h`,
+    /// `dt`, per cell `cell_mat` (uint8, 255 = no water; index x + nx·(y + ny·kz)) and
+    /// `theta_r`, per material code `theta_s`, `theta_i`, `delta_theta`, `d0_m2_s`, `b`,
+    /// `porous`, `film`, per face column `landing` (uint32) and `weight`, `q_m_s`, `raining`
+    /// and `wet` ((lo, hi) cell box or None).
+    fn continuum_inputs<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let sim = &mut self.inner;
+        let c = py.allow_threads(|| {
+            deepweather_core::water::continuum_inputs(&mut sim.state, &sim.scene, sim.time_s)
+        });
+        let d = PyDict::new(py);
+        d.set_item("dims", c.dims.to_vec())?;
+        d.set_item("h", c.h)?;
+        d.set_item("dt", c.dt)?;
+        d.set_item("cell_mat", PyArray1::from_vec(py, c.cell_mat))?;
+        d.set_item("theta_r", PyArray1::from_vec(py, c.theta_r))?;
+        d.set_item("theta_s", PyArray1::from_vec(py, c.theta_s))?;
+        d.set_item("theta_i", PyArray1::from_vec(py, c.theta_i))?;
+        d.set_item("delta_theta", PyArray1::from_vec(py, c.delta_theta))?;
+        d.set_item("d0_m2_s", PyArray1::from_vec(py, c.d0_m2_s))?;
+        d.set_item("b", PyArray1::from_vec(py, c.b))?;
+        d.set_item("porous", PyArray1::from_vec(py, c.porous))?;
+        d.set_item("film", PyArray1::from_vec(py, c.film))?;
+        d.set_item("landing", PyArray1::from_vec(py, c.landing))?;
+        d.set_item("weight", PyArray1::from_vec(py, c.weight))?;
+        d.set_item("q_m_s", c.q_m_s)?;
+        d.set_item("raining", c.raining)?;
+        d.set_item("wet", c.wet.map(|b| (b.lo.to_vec(), b.hi.to_vec())))?;
+        Ok(d)
+    }
+
     /// State digest as 16 hex digits.
     fn digest(&self) -> String {
         format!("{:016x}", self.inner.digest())
@@ -418,21 +450,4 @@ pub fn material_looks() -> Vec<(&'static str, [f32; 3], f32, f32)> {
 #[pyfunction]
 pub fn neighbour_offsets() -> Vec<[i32; 3]> {
     deepweather_core::lattice::OFFSETS.to_vec()
-}
-
-/// STREAM-like memory bandwidth of this machine: copy, scale, add and triad over arrays of
-/// `mib` MiB with `threads` workers (0 = all cores), best of `repeats`; (name, value) pairs,
-/// GB/s, plus `elements` and `threads`.
-#[pyfunction]
-#[pyo3(signature = (threads = 0, mib = 256, repeats = 5))]
-pub fn bandwidth(py: Python<'_>, threads: usize, mib: usize, repeats: usize) -> Vec<(&'static str, f64)> {
-    let b = py.allow_threads(|| deepweather_core::bandwidth::measure(mib, threads, repeats));
-    vec![
-        ("copy_gb_s", b.copy_gb_s),
-        ("scale_gb_s", b.scale_gb_s),
-        ("add_gb_s", b.add_gb_s),
-        ("triad_gb_s", b.triad_gb_s),
-        ("elements", b.elements as f64),
-        ("threads", b.threads as f64),
-    ]
 }
