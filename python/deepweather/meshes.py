@@ -4,8 +4,9 @@ optional quadric decimation. Written as ``DIR/frames/NNNNNN.smooth.glb``.
 
 Axes as every deepweather file (``mesh.rs``): glTF Y-up, metres, exterior face at z = 0 facing
 +Z (patch depth z maps to glTF −z). Each material's occupancy is padded by one empty cell
-before marching cubes (Lewiner's variant, topologically consistent), so every material's mesh
-is closed — watertight — before decimation.
+before marching cubes (the core's, ``marching_cubes.rs``, whose face rule makes neighbouring
+cubes agree; or scikit-image's Lewiner variant), so every material's mesh is closed —
+watertight — before decimation.
 
 No physics here: occupancy and displacements come from the bindings as numpy arrays.
 """
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deepweather import _core
 from deepweather.simulation import MATERIALS
 
 SKIPPED_MATERIALS = ("space",)
@@ -33,6 +35,9 @@ class MeshOptions:
     """Fraction of faces to keep (0–1) by quadric decimation; ``None`` keeps all."""
     step: int = 1
     """Marching-cubes step in cells (2 = a coarser surface with ~¼ of the faces)."""
+    engine: str = "core"
+    """Marching cubes of the core (``_core.marching_cubes``: parallel, closed surfaces) or of
+    ``"skimage"`` (Lewiner); a step above 1 always uses scikit-image."""
 
     def __post_init__(self):
         if self.smooth_iterations < 0:
@@ -41,6 +46,8 @@ class MeshOptions:
             raise ValueError(f"decimate = {self.decimate}: must be in (0, 1]")
         if self.step < 1:
             raise ValueError(f"step = {self.step}: must be ≥ 1")
+        if self.engine not in ("core", "skimage"):
+            raise ValueError(f"engine = {self.engine!r}: must be 'core' or 'skimage'")
 
 
 @dataclass
@@ -120,7 +127,11 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
         vol = np.pad(sub, 1).astype(np.float32)  # one empty cell all round: closed surfaces
         if min(vol.shape) < 2:
             continue
-        verts, faces, _, _ = measure.marching_cubes(vol, level=0.5, step_size=options.step, allow_degenerate=False, method="lewiner")
+        if options.engine == "core" and options.step == 1:
+            verts, faces = _core.marching_cubes(np.ascontiguousarray(vol), 0.5)
+            verts, faces = verts.astype(np.float64), faces.astype(np.int64)
+        else:
+            verts, faces, _, _ = measure.marching_cubes(vol, level=0.5, step_size=options.step, allow_degenerate=False, method="lewiner")
         if len(faces) == 0:
             continue
         # Vertex displacement: the mean displacement of the occupied cells around each
