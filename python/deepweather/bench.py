@@ -49,11 +49,12 @@ def bandwidth(threads: int | None = None, mib: int = 256, repeats: int = 5) -> d
 # expansion, connectivity, growth, falling) are not modelled: their floor is ~0.
 STAGE_BYTES: dict[str, tuple[tuple[str, float], ...]] = {
     # A particle-step reads and writes its particle (pos, vel, water, cell, flags: ~40 B); a
+    # free-flight substep looks up one cell's occupancy (4 B, ~8 B with the voxel's flags); a
     # hop reads the cell's occupancy, the voxel's material/flags/saturation and the six face
     # neighbours' occupancy and material (~40 B); a continuum cell update reads θ_r, e^{Bθ}
     # and the material of the cell (17 B; neighbours come from cache), writes the next θ_r
     # (8 B) and copies it back (16 B): 41 B.
-    "water": (("particles_processed", 40.0), ("hops", 40.0), ("continuum_cell_updates", 41.0)),
+    "water": (("particles_processed", 40.0), ("flight_substeps", 8.0), ("hops", 40.0), ("continuum_cell_updates", 41.0)),
     # A spring evaluation gathers the neighbour's occupancy (4), mask (4), material and flags
     # (2), piece (4), position (12) and rest scale (4): 30 B, an upper bound on DRAM traffic
     # (neighbouring voxels share cache lines).

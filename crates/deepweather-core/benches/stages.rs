@@ -42,8 +42,8 @@ fn prepare(sim: &mut Simulation) {
 
 /// The bench scenario on a coarsened standard wall after `warmup` steps.
 fn scenario(warmup: u64) -> Simulation {
-    let mut sim = Simulation::new(scene("standard-wall", &[("patch.h", "0.011")]), 2)
-        .expect("generate");
+    let mut sim =
+        Simulation::new(scene("standard-wall", &[("patch.h", "0.011")]), 2).expect("generate");
     for _ in 0..warmup {
         prepare(&mut sim);
         sim.step();
@@ -128,9 +128,7 @@ fn bench_grids(c: &mut Criterion) {
     // Lime plaster occupancy as a volume (k fastest = x): the marching-cubes input.
     let vol: Vec<f32> = grid.iter().map(|&m| (m == 1) as u8 as f32).collect();
     g.bench_function("marching-cubes/standard-wall", |b| {
-        b.iter(|| {
-            deepweather_core::marching_cubes::marching_cubes(&vol, [l.nk(), l.ny, l.nx], 0.5)
-        })
+        b.iter(|| deepweather_core::marching_cubes::marching_cubes(&vol, [l.nk(), l.ny, l.nx], 0.5))
     });
     g.finish();
 }

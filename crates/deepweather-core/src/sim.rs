@@ -8,7 +8,7 @@ use crate::generator::{generate, Layout};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::{PhaseParams, Scene};
 use crate::state::{EventCounters, State, WaterLedger};
-use crate::stats::{StageTimes, WorkCounters, STAGES};
+use crate::stats::{StageTimes, StepStart, WorkCounters, STAGES};
 use crate::voxel::FALLEN;
 use crate::{
     breakage, connectivity, cracks, digest, expansion, falling, growth, reactions, springs, water,
@@ -257,7 +257,7 @@ impl Simulation {
             phase_index,
             seed: self.scene.simulation.seed,
         };
-        let water_before = self.state.moisture.counters;
+        let start = StepStart::of(&self.state);
         let state = &mut self.state;
         let times = &mut self.times;
         self.pool.install(|| {
@@ -278,7 +278,7 @@ impl Simulation {
                 times.record(i, t0.elapsed());
             }
         });
-        self.counters.add_step(&self.state, &water_before);
+        self.counters.add_step(&self.state, &start);
         self.step_index += 1;
         self.time_s += dt;
     }

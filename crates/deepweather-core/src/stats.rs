@@ -50,7 +50,7 @@ pub struct WorkCounters {
     pub spring_updates: u64,
     /// Voxels the solver moved (Σ over steps; breakage checks their springs).
     pub touched_voxels: u64,
-    /// Crack points held at the end of each step (Σ over steps; the cracks stage's input).
+    /// New crack points (Σ over steps: what the cracks stage clusters).
     pub crack_points: u64,
     /// Particle-steps processed by the water stage (each particle handled in a step, once).
     pub particles_processed: u64,
@@ -64,19 +64,37 @@ pub struct WorkCounters {
     pub continuum_substeps: u64,
 }
 
+/// What the counters need to know of the state at the start of a step.
+#[derive(Clone, Copy, Debug)]
+pub struct StepStart {
+    water: crate::water::WaterCounters,
+    crack_points: usize,
+}
+
+impl StepStart {
+    /// Takes note of `state` before a step.
+    pub fn of(state: &crate::State) -> StepStart {
+        StepStart {
+            water: state.moisture.counters,
+            crack_points: state.cracks.points.len(),
+        }
+    }
+}
+
 impl WorkCounters {
-    /// Adds the work of the step just taken: the solver's counts of that step and the growth
-    /// of the water stage's cumulative counters since `water_before`.
-    pub fn add_step(&mut self, state: &crate::State, water_before: &crate::water::WaterCounters) {
+    /// Adds the work of the step just taken: the solver's counts of that step and what grew
+    /// since `start` (the water stage's cumulative counters, the crack points).
+    pub fn add_step(&mut self, state: &crate::State, start: &StepStart) {
         let s = &state.solver;
         let w = &state.moisture.counters;
+        let water_before = &start.water;
         self.steps += 1;
         self.sweeps += s.last_sweeps as u64;
         self.voxel_updates += s.last_updates;
         // The solver evaluates each voxel update's 18 lattice neighbours.
         self.spring_updates += s.last_updates * crate::lattice::NEIGHBOURS as u64;
         self.touched_voxels += s.touched.len() as u64;
-        self.crack_points += state.cracks.points.len() as u64;
+        self.crack_points += state.cracks.points.len().saturating_sub(start.crack_points) as u64;
         self.particles_processed += w.particles_processed - water_before.particles_processed;
         self.hops += w.hops - water_before.hops;
         self.flight_substeps += w.flight_substeps - water_before.flight_substeps;
