@@ -28,8 +28,9 @@ def test_bench_scenario_is_bit_identical_on_one_and_two_threads():
 
 
 def test_counters_count_the_work_of_each_step():
-    """Counters grow with the steps: the solver's spring evaluations are 18 per voxel update
-    (its 18 lattice neighbours), the water stage handles particles; rates are reported."""
+    """Counters grow with the steps: the solver evaluates up to 18 springs or contacts per voxel
+    update (its lattice neighbours; fewer at faces and cracks), the water stage handles
+    particles; rates are reported."""
     sim = dw.Simulation(dw.presets.load("small-wall"))
     c0 = sim._core.counters()
     assert set(c0) >= {"spring_updates", "voxel_updates", "sweeps", "particles_processed", "continuum_cell_updates"}
@@ -37,7 +38,7 @@ def test_counters_count_the_work_of_each_step():
     sim.step(5)
     c = sim._core.counters()
     assert c["steps"] == 5
-    assert c["voxel_updates"] > 0 and c["spring_updates"] == 18 * c["voxel_updates"]
+    assert c["voxel_updates"] > 0 and 12 * c["voxel_updates"] < c["spring_updates"] <= 18 * c["voxel_updates"]
     assert c["particles_processed"] > 0
     r = bench(dw.presets.load("small-wall"), steps=3, warmup=1)
     assert r["particles_per_s"] > 0 and r["spring_updates_per_s"] > 0

@@ -164,6 +164,9 @@ pub struct SolverState {
     /// Sweeps done and voxels updated in the last step (diagnostics).
     pub last_sweeps: u32,
     pub last_updates: u64,
+    /// Springs and contacts whose force the solver evaluated in the last step.
+    #[serde(skip)]
+    pub last_spring_evals: u64,
 }
 
 impl SolverState {
@@ -375,10 +378,11 @@ fn relax(
     h: f32,
     g: f32,
     v: usize,
-) -> ([f32; 3], f32) {
+) -> ([f32; 3], f32, u32) {
     let x = voxels.pos[v];
     let mut f = [0.0f32, -pairs.mass[voxels.material[v] as usize] * g, 0.0];
     let mut ksum = 0.0f32;
+    let mut evals = 0u32;
     let cell = voxels.cell[v] as usize;
     let at = lattice.coords(cell);
     for k in 0..NEIGHBOURS {
@@ -401,13 +405,14 @@ fn relax(
         f[1] += s * d[1];
         f[2] += s * d[2];
         ksum += kk;
+        evals += 1;
     }
     if ksum <= 0.0 {
-        return (x, 0.0);
+        return (x, 0.0, evals);
     }
     let dx = [f[0] / ksum, f[1] / ksum, f[2] / ksum];
     let n = (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]).sqrt();
-    ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n)
+    ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
 }
 
 /// Runs the springs stage for one step.
@@ -469,6 +474,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let mut touched: Vec<u32> = Vec::new();
     let mut sweeps = 0;
     let mut updates = 0u64;
+    let mut evals = 0u64;
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let mut buckets: [Vec<u32>; 8] = Default::default();
     for _ in 0..mp.iterations {
@@ -486,14 +492,15 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         for bucket in &buckets {
             let rs = &solver.rest_scale;
             let vx = &*voxels;
-            let results: Vec<([f32; 3], f32)> = bucket
+            let results: Vec<([f32; 3], f32, u32)> = bucket
                 .par_iter()
                 .with_min_len(256)
                 .map(|&v| relax(lattice, vx, &pairs, rs, &stride, h, g, v as usize))
                 .collect();
             updates += bucket.len() as u64;
-            for (&v, &(p, n)) in bucket.iter().zip(&results) {
+            for (&v, &(p, n, e)) in bucket.iter().zip(&results) {
                 let vi = v as usize;
+                evals += e as u64;
                 if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && n.is_finite()) {
                     solver.report_nonfinite("springs", ctx.step, v);
                     continue;
@@ -522,6 +529,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     solver.residual = active;
     solver.last_sweeps = sweeps;
     solver.last_updates = updates;
+    solver.last_spring_evals = evals;
 
     // Velocities: the displacement over the step for updated voxels, zero for the rest.
     let dt = ctx.dt as f32;

@@ -45,8 +45,7 @@ pub struct WorkCounters {
     /// Voxel updates of the solver (stage 4): voxels relaxed, summed over sweeps.
     pub voxel_updates: u64,
     /// Spring evaluations of the solver (stage 4): Σ over voxel updates of the springs and
-    /// contacts looked at. Until the solver counts its evaluations this is voxel updates × 18
-    /// (every update looks at its 18 lattice neighbours).
+    /// contacts whose force the solver evaluated (at most 18 per voxel update).
     pub spring_updates: u64,
     /// Voxels the solver moved (Σ over steps; breakage checks their springs).
     pub touched_voxels: u64,
@@ -91,8 +90,7 @@ impl WorkCounters {
         self.steps += 1;
         self.sweeps += s.last_sweeps as u64;
         self.voxel_updates += s.last_updates;
-        // The solver evaluates each voxel update's 18 lattice neighbours.
-        self.spring_updates += s.last_updates * crate::lattice::NEIGHBOURS as u64;
+        self.spring_updates += s.last_spring_evals;
         self.touched_voxels += s.touched.len() as u64;
         self.crack_points += state.cracks.points.len().saturating_sub(start.crack_points) as u64;
         self.particles_processed += w.particles_processed - water_before.particles_processed;
