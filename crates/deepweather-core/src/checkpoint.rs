@@ -69,6 +69,9 @@ pub enum CheckpointError {
     },
     #[error("{path}: corrupted checkpoint ({message})")]
     Decode { path: String, message: String },
+    /// Not written: the state is not a good one to resume from (see [`crate::numerics`]).
+    #[error("{path}: checkpoint not written, the state is unsound: {message}")]
+    Unsound { path: String, message: String },
 }
 
 /// What a checkpoint holds.

@@ -19,6 +19,10 @@
 //! 8. [`growth`] — swelling voxels with room create new voxels;
 //! 9. [`falling`] — loose pieces with clear access to the exterior fall.
 //!
+//! After each stage, [`numerics`] checks what the stage wrote: a non-finite value is caught
+//! there, quarantined and reported ([`Simulation::numerical_error`]), and no checkpoint is
+//! written of a state that holds one.
+//!
 //! Units are SI inside (m, s, kg, Pa, °C); rain intensity in mm/h. Patch axes: x across,
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
@@ -37,6 +41,7 @@ pub mod growth;
 pub mod lattice;
 pub mod material;
 pub mod mesh;
+pub mod numerics;
 pub mod particles;
 pub mod reactions;
 pub mod rng;
@@ -53,6 +58,7 @@ pub use checkpoint::CheckpointError;
 pub use error::{OutputError, SceneError};
 pub use lattice::Lattice;
 pub use material::{MaterialId, MaterialParams, MaterialTable};
+pub use numerics::NumericalError;
 pub use scene::Scene;
 pub use sim::{Simulation, StepContext};
 pub use state::State;

@@ -11,7 +11,8 @@ use crate::state::{EventCounters, State, WaterLedger};
 use crate::stats::{StageTimes, STAGES};
 use crate::voxel::FALLEN;
 use crate::{
-    breakage, connectivity, cracks, digest, expansion, falling, growth, reactions, springs, water,
+    breakage, connectivity, cracks, digest, expansion, falling, growth, numerics, reactions,
+    springs, water,
 };
 
 /// What a stage may read: the scene, the materials, and where in time the step is.
@@ -199,12 +200,60 @@ impl Simulation {
         crate::checkpoint::encode(&self.scene, &snap)
     }
 
-    /// Writes a checkpoint to `path` atomically.
+    /// Writes a checkpoint to `path` atomically. Refuses (and leaves the file on disk as it
+    /// is) once a non-finite value has been caught, or when the state holds one anywhere (a
+    /// full pass), so that a checkpoint is always a good state to resume from.
     pub fn save_checkpoint(
         &self,
         path: &std::path::Path,
     ) -> Result<(), crate::checkpoint::CheckpointError> {
+        let refuse = |message: String| crate::checkpoint::CheckpointError::Unsound {
+            path: path.display().to_string(),
+            message,
+        };
+        if let Some(e) = self.numerical_error() {
+            return Err(refuse(e.message()));
+        }
+        if let Some(f) = self
+            .pool
+            .install(|| numerics::first_nonfinite_in_state(&self.state))
+        {
+            let at = f.voxel.map_or(String::new(), |v| format!(" at voxel {v}"));
+            return Err(refuse(format!(
+                "non-finite {}{at} in the state of step {}",
+                f.quantity.name(),
+                self.step_index
+            )));
+        }
         crate::checkpoint::write_atomic(path, &self.checkpoint_bytes())
+    }
+
+    /// The first non-finite value caught (stage, step, voxel, material, parameters to look
+    /// at), if any. The state has been quarantined (see [`crate::numerics`]) but no longer
+    /// follows the model: a run should stop and keep its last checkpoint.
+    pub fn numerical_error(&self) -> Option<&crate::NumericalError> {
+        self.state.numerics.error.as_ref()
+    }
+
+    /// Seconds spent in the numerical checks after the stages, all steps.
+    pub fn check_seconds(&self) -> f64 {
+        self.state.numerics.check_time.as_secs_f64()
+    }
+
+    /// Test hook (issue #9): after stage `stage` of the first step ≥ `step` (0-based) in
+    /// which that stage writes something, one value it wrote becomes NaN, as if the stage had
+    /// produced it (see [`numerics::Fault`]). Within the validated parameter ranges no stage
+    /// is known to produce one; this lets tests follow the real path of one.
+    pub fn inject_nonfinite(&mut self, stage: &str, step: u64) -> Result<(), String> {
+        if !numerics::FAULT_STAGES.contains(&stage) {
+            return Err(format!(
+                "cannot inject a non-finite value after stage `{stage}`; one of: {}",
+                numerics::FAULT_STAGES.join(", ")
+            ));
+        }
+        let stage = STAGES.iter().position(|&s| s == stage).expect("a stage");
+        self.state.numerics.fault = Some(numerics::Fault { stage, step });
+        Ok(())
     }
 
     /// Number of worker threads.
@@ -223,6 +272,9 @@ impl Simulation {
     /// 7. `connectivity` — voxels cut off from every fixed voxel become loose;
     /// 8. `growth` — swelling voxels with room instantiate new voxels;
     /// 9. `falling` — loose pieces with clear access to the exterior fall.
+    ///
+    /// After each stage, [`numerics::check_stage`] checks what it wrote; a non-finite value
+    /// is quarantined and the first one kept as [`Simulation::numerical_error`].
     pub fn step(&mut self) {
         let dt = self.scene.simulation.dt;
         let (phase_index, phase) = phase_at(&self.scene.climate, self.time_s);
@@ -251,9 +303,11 @@ impl Simulation {
                 falling::run,
             ];
             for (i, stage) in stages.iter().enumerate() {
+                let mark = numerics::Mark::of(state);
                 let t0 = Instant::now();
                 stage(state, &ctx);
                 times.record(i, t0.elapsed());
+                numerics::check_stage(i, state, &mark, &ctx);
             }
         });
         self.step_index += 1;

@@ -81,6 +81,9 @@ pub struct State {
     pub particles: ParticleSet,
     /// Derived water parameters, rain area and scratch of stage 1.
     pub moisture: MoistureState,
+    /// Non-finite values caught after each stage (`numerics`); never checkpointed.
+    #[serde(skip)]
+    pub numerics: crate::numerics::NumericsState,
 }
 
 impl Default for Lattice {

@@ -754,8 +754,9 @@ fn explore_damage() {
 }
 
 /// Non-finite values are caught and reported with their stage and voxel, never spread: a NaN
-/// saturation handed to the reactions (as a faulty upstream stage might) is reported and the
-/// voxel treated as dry; every position stays finite.
+/// saturation poked into the state between steps is caught by the first check that scans
+/// saturation (after the water stage, see `numerics`) and the voxel treated as dry; every
+/// position stays finite.
 #[test]
 fn nonfinite_saturation_is_reported_not_spread() {
     let mut s = sim(&pipe_scene(0.01, ""), &[], 0);
@@ -769,8 +770,10 @@ fn nonfinite_saturation_is_reported_not_spread() {
     }
     let (n, reports) = s.nonfinite_reports();
     assert!(n >= 1);
-    assert_eq!(reports[0].stage, "reactions");
+    assert_eq!(reports[0].stage, "water");
     assert_eq!(reports[0].voxel as usize, iron);
+    let e = s.numerical_error().expect("recorded");
+    assert_eq!((e.stage, e.step, e.voxel), ("water", 1, Some(iron as u32)));
     assert!(s.state.voxels.saturation.iter().all(|x| x.is_finite()));
     assert!(s.state.voxels.pos.iter().flatten().all(|x| x.is_finite()));
 }
