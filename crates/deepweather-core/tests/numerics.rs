@@ -179,8 +179,8 @@ fn springs_report_a_nonfinite_update_they_did_not_store() {
     // rewrite its scale, it does not grow).
     let v = s.state.solver.touched.iter().map(|&v| v as usize);
     let v = v
-        .filter(|&v| s.state.voxels.material[v] == MaterialId::LimePlaster as u8)
-        .last()
+        .rev()
+        .find(|&v| s.state.voxels.material[v] == MaterialId::LimePlaster as u8)
         .expect("plaster moved");
     s.state.solver.rest_scale[v] = f32::NAN;
     step_until_error(&mut s, 20);
