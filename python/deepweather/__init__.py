@@ -11,7 +11,7 @@ plaster, concrete and bricks fall off (Verhulst et al., *Deep weathering effects
     10.0
 """
 
-from deepweather._core import CheckpointError, DeepweatherError, OutputError, SceneError, __version__
+from deepweather._core import CheckpointError, DeepweatherError, NumericalError, OutputError, SceneError, __version__
 from deepweather.scene import Scene
 from deepweather.simulation import STAGES, MATERIALS, Simulation
 from deepweather import presets
@@ -19,6 +19,7 @@ from deepweather import presets
 __all__ = [
     "CheckpointError",
     "DeepweatherError",
+    "NumericalError",
     "OutputError",
     "SceneError",
     "Scene",

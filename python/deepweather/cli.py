@@ -2,7 +2,9 @@
 ``bench``, ``plot``, ``render``, ``view``, ``blender build-extension``, ``building``.
 
 Every command accepts a scene file or a preset name and repeatable ``--set KEY=VALUE``
-overrides. Bad input prints one line naming the problem and exits with status 2.
+overrides. Bad input prints one line naming the problem and exits with status 2; a run
+stopped by a non-finite value (``NumericalError``) exits with status 3; an interrupted one
+with 130.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from deepweather import _core
-from deepweather._core import DeepweatherError
+from deepweather._core import DeepweatherError, NumericalError
 from deepweather.run import Interrupted
 from deepweather.scene import Scene, parse_overrides
 
@@ -47,6 +49,8 @@ def handles_errors(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except NumericalError as e:
+            fail(str(e.args[0]), 3)
         except DeepweatherError as e:
             fail(str(e.args[0]) if e.args else str(e))
         except Interrupted as e:

@@ -10,10 +10,16 @@ Layout of ``DIR``:
 - ``fields/NNNNNN.vti`` — saturation, material, displacement, damage per cell (``fields.py``);
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``checkpoint.ckpt`` — the last checkpoint (every ``simulation.checkpoint_every`` steps, on
-  interrupt and at the end);
+  interrupt and at the end; never of a state in which a non-finite value was caught);
 - ``summary.json`` — totals and timings of the run.
 
 Every file appears complete or not at all: it is written aside and renamed into place.
+
+A stage that produces a non-finite value stops the run with :class:`NumericalError` (stage,
+step, voxel, material, the parameters to look at); ``stats.csv`` ends with that step's row and
+the last good checkpoint stays. Test hook: ``DEEPWEATHER_TEST_NONFINITE=STAGE:STEP`` makes the
+run write a NaN where ``STAGE`` writes, in the first step ≥ ``STEP`` (0-based) it writes
+something (``Simulation._inject_nonfinite``), to test that path end to end.
 """
 
 from __future__ import annotations
@@ -32,11 +38,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from deepweather import _core, __version__
-from deepweather._core import CheckpointError, OutputError
+from deepweather._core import CheckpointError, DeepweatherError, NumericalError, OutputError
 from deepweather.scene import Scene
 from deepweather.simulation import MATERIALS, STAGES, Simulation
 
 CHECKPOINT = "checkpoint.ckpt"
+FAULT_ENV = "DEEPWEATHER_TEST_NONFINITE"
 
 
 class Interrupted(Exception):
@@ -234,9 +241,18 @@ def _drive(
             handlers[s] = signal.signal(s, on_signal)
         except ValueError:  # not the main thread
             pass
+    fault = os.environ.get(FAULT_ENV)
+    if fault:
+        stage, _, at = fault.partition(":")
+        try:
+            sim._core._inject_nonfinite(stage, int(at or 0))
+        except ValueError as e:
+            raise DeepweatherError(f"{FAULT_ENV}={fault}: {e}") from None
     t_start = time.perf_counter()
     step_ms: list[float] = []
     start_step = sim.step_index
+    # Step of the checkpoint on disk that belongs to this run (a resumed run starts at one).
+    saved = sim.step_index if start_step > 0 else None
     try:
         with open(out / "stats.csv", "a", newline="") as f:
             writer = csv.writer(f)
@@ -253,7 +269,12 @@ def _drive(
                         sim.save_checkpoint(out / CHECKPOINT)
                         raise Interrupted(out, sim.step_index)
                     t0 = time.perf_counter()
-                    sim.step(1)
+                    try:
+                        sim.step(1)
+                    except NumericalError as e:
+                        writer.writerow(_fmt(sim.stats().values()))
+                        f.flush()
+                        raise _stopped(e, out, saved, ckpt_every) from None
                     step_ms.append((time.perf_counter() - t0) * 1000.0)
                     writer.writerow(_fmt(sim.stats().values()))
                     k = sim.step_index
@@ -262,6 +283,7 @@ def _drive(
                     if ckpt_every and k % ckpt_every == 0:
                         f.flush()
                         sim.save_checkpoint(out / CHECKPOINT)
+                        saved = k
                     now = time.perf_counter()
                     if now - t_last > 0.2 or k == total:
                         done = k - start_step
@@ -302,6 +324,16 @@ def _drive(
     }
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _stopped(e: NumericalError, out: Path, saved: int | None, ckpt_every: int) -> NumericalError:
+    """The error that stops a run: the core's message plus what is kept and what to do."""
+    message, stage, step, voxel = e.args
+    if saved is None:
+        kept = f"no checkpoint was written before it (simulation.checkpoint_every = {ckpt_every})"
+    else:
+        kept = f"the last good checkpoint (step {saved}) is kept in {out / CHECKPOINT} (`deepweather resume {out}` would repeat the failure)"
+    return NumericalError(f"{message}. The run stopped; {kept}: change one of these parameters and run again with --overwrite", stage, step, voxel)
 
 
 def _checkpoint_every(scene: Scene) -> int:

@@ -42,8 +42,24 @@ class Simulation:
         self._core.save_checkpoint(os.fspath(path))
 
     def step(self, n: int = 1) -> None:
-        """Advances ``n`` steps (the GIL is released meanwhile)."""
+        """Advances ``n`` steps (the GIL is released meanwhile).
+
+        Raises :class:`~deepweather.NumericalError` after the step in which a stage produced
+        a non-finite value; the value has been quarantined, but the state no longer follows
+        the model, so no checkpoint of it is written (:attr:`numerical_error` keeps the details).
+        """
         self._core.step(int(n))
+
+    @property
+    def numerical_error(self) -> dict | None:
+        """The first non-finite value caught, or None: ``message``, ``stage``, ``step``,
+        ``quantity``, ``voxel``, ``cell`` (ix, iy, kz), ``material``, ``parameters``."""
+        return self._core.numerical_error
+
+    @property
+    def check_seconds(self) -> float:
+        """Seconds spent in the numerical checks after the stages (all steps)."""
+        return self._core.check_seconds
 
     @property
     def time(self) -> float:

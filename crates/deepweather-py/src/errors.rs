@@ -1,4 +1,5 @@
-//! The exception tree: `DeepweatherError` ⊃ `SceneError`, `OutputError`, `CheckpointError`.
+//! The exception tree: `DeepweatherError` ⊃ `SceneError`, `OutputError`, `CheckpointError`,
+//! `NumericalError`.
 
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
@@ -29,12 +30,20 @@ create_exception!(
     "A checkpoint is missing, truncated, corrupted, or from another scene or format version."
 );
 
+create_exception!(
+    _core,
+    NumericalError,
+    DeepweatherError,
+    "A stage produced a non-finite value; args are (message, stage, step, voxel or None)."
+);
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("DeepweatherError", py.get_type::<DeepweatherError>())?;
     m.add("SceneError", py.get_type::<SceneError>())?;
     m.add("OutputError", py.get_type::<OutputError>())?;
     m.add("CheckpointError", py.get_type::<CheckpointError>())?;
+    m.add("NumericalError", py.get_type::<NumericalError>())?;
     Ok(())
 }
 
@@ -48,4 +57,8 @@ pub fn output_err(e: deepweather_core::OutputError) -> PyErr {
 
 pub fn checkpoint_err(e: deepweather_core::CheckpointError) -> PyErr {
     CheckpointError::new_err(e.to_string())
+}
+
+pub fn numerical_err(e: &deepweather_core::NumericalError) -> PyErr {
+    NumericalError::new_err((e.message(), e.stage, e.step, e.voxel))
 }

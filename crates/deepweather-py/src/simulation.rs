@@ -9,7 +9,7 @@ use pyo3::exceptions::PyIndexError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::errors::{checkpoint_err, output_err, scene_err};
+use crate::errors::{checkpoint_err, numerical_err, output_err, scene_err};
 use crate::scene::PyScene;
 
 /// A run of a scene.
@@ -70,15 +70,58 @@ impl PySimulation {
             .map_err(checkpoint_err)
     }
 
-    /// Advances `n` steps, with the GIL released.
+    /// Advances `n` steps, with the GIL released. Raises `NumericalError` after the step in
+    /// which a stage produced a non-finite value (once; the state is quarantined).
     #[pyo3(signature = (n = 1))]
-    fn step(&mut self, py: Python<'_>, n: u64) {
+    fn step(&mut self, py: Python<'_>, n: u64) -> PyResult<()> {
         let sim = &mut self.inner;
-        py.allow_threads(|| {
+        let had = sim.numerical_error().is_some();
+        let error = py.allow_threads(|| {
             for _ in 0..n {
                 sim.step();
+                if let (false, Some(e)) = (had, sim.numerical_error()) {
+                    return Some(e.clone());
+                }
             }
+            None
         });
+        match error {
+            Some(e) => Err(numerical_err(&e)),
+            None => Ok(()),
+        }
+    }
+
+    /// The first non-finite value caught, or None: a dict with `message`, `stage`, `step`,
+    /// `quantity`, `voxel`, `cell` (ix, iy, kz), `material` and `parameters` (key paths).
+    #[getter]
+    fn numerical_error<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(e) = self.inner.numerical_error() else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        d.set_item("message", e.message())?;
+        d.set_item("stage", e.stage)?;
+        d.set_item("step", e.step)?;
+        d.set_item("quantity", e.quantity.name())?;
+        d.set_item("voxel", e.voxel)?;
+        d.set_item("cell", e.cell)?;
+        d.set_item("material", e.material)?;
+        d.set_item("parameters", e.parameters.clone())?;
+        Ok(Some(d))
+    }
+
+    /// Seconds spent in the numerical checks after the stages, all steps.
+    #[getter]
+    fn check_seconds(&self) -> f64 {
+        self.inner.check_seconds()
+    }
+
+    /// Test hook: after stage `stage` of the first step ≥ `step` (0-based) in which it writes
+    /// something, one value it wrote becomes NaN (`Simulation::inject_nonfinite`).
+    fn _inject_nonfinite(&mut self, stage: &str, step: u64) -> PyResult<()> {
+        self.inner
+            .inject_nonfinite(stage, step)
+            .map_err(pyo3::exceptions::PyValueError::new_err)
     }
 
     /// Simulated time, s.

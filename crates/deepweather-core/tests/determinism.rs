@@ -1,0 +1,91 @@
+//! Determinism (DESIGN §11, issue #9): for every preset, the same scene and seed give a
+//! bit-identical state digest after every step on 1 and 2 threads. Each preset is coarsened to
+//! about `TARGET_VOXELS` voxels and made to weather at once — frost from the first step with
+//! water-filled cavities (ice), and iron kept wet (rust) — so that reactions, expansion,
+//! relaxation, breakage, cracks and falls happen within the few steps compared wherever the
+//! preset has iron or cavities; rain keeps the water stage busy in all of them.
+//! `tests/test_determinism.py` checks the same across separate `deepweather run` processes.
+
+use deepweather_core::material::MaterialId;
+use deepweather_core::{Scene, Simulation, PRESETS};
+
+/// Voxels to coarsen each preset to (as close as its inserts allow).
+const TARGET_VOXELS: f64 = 15_000.0;
+/// Steps compared.
+const STEPS: usize = 6;
+/// Overrides that make any preset weather at once.
+const WEATHER: [(&str, &str); 2] = [
+    ("materials.space.theta_i", "1.0"),
+    ("climate.phases.0.temperature_c", "-5"),
+];
+
+/// Preset `text` coarsened to about `TARGET_VOXELS` voxels, weathering at once.
+fn small(text: &str) -> Scene {
+    let base = Scene::from_toml_str(text, &[]).expect("preset");
+    let [x, y, z] = base.patch.size;
+    let mut h = base.patch.h.max((x * y * z / TARGET_VOXELS).cbrt());
+    loop {
+        let mut o: Vec<(String, String)> = vec![("patch.h".into(), format!("{h:.4}"))];
+        o.extend(WEATHER.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+        match Scene::from_toml_str(text, &o) {
+            Ok(s) => return s,
+            // Too coarse for a layer, brick or pipe wall: a finer lattice.
+            Err(_) if h > base.patch.h => h = (h * 0.85).max(base.patch.h),
+            Err(e) => panic!("{e}"),
+        }
+    }
+}
+
+/// Keeps iron and rust saturated (a leak), so that rust keeps growing.
+fn wet_iron(s: &mut Simulation) {
+    let v = &mut s.state.voxels;
+    for i in 0..v.len() {
+        if v.material[i] == MaterialId::Iron as u8 || v.material[i] == MaterialId::Rust as u8 {
+            v.saturation[i] = 1.0;
+        }
+    }
+}
+
+#[test]
+fn every_preset_same_digest_every_step_on_one_and_two_threads() {
+    for (name, text) in PRESETS {
+        let scene = small(text);
+        let run = |threads| {
+            let mut s = Simulation::new(scene.clone(), threads).expect("sim");
+            let mut digests = vec![s.digest()];
+            for _ in 0..STEPS {
+                wet_iron(&mut s);
+                s.step();
+                digests.push(s.digest());
+            }
+            (digests, s)
+        };
+        let (d1, s1) = run(1);
+        let (d2, s2) = run(2);
+        assert_eq!(d1, d2, "{name}: digests per step on 1 and 2 threads");
+        assert!(
+            d1.windows(2).all(|w| w[0] != w[1]),
+            "{name}: the state changes every step"
+        );
+        let v = &s1.state.voxels;
+        let swelling = v.material.iter().any(|&m| {
+            m == MaterialId::Rust as u8 || m == MaterialId::Ice as u8 || m == MaterialId::Iron as u8
+        });
+        if swelling {
+            assert!(
+                s1.state.events.springs_broken > 0 && !s1.state.cracks.points.is_empty(),
+                "{name}: the mechanics ran"
+            );
+        }
+        assert!(s1.state.water.rain_in_l > 0.0, "{name}: rain fell");
+        assert!(s1.numerical_error().is_none() && s2.numerical_error().is_none());
+        println!(
+            "{name}: {} voxels, {} springs broken, {} crack points, {} fallen, digest {:016x}",
+            v.len(),
+            s1.state.events.springs_broken,
+            s1.state.cracks.points.len(),
+            s1.state.events.fallen_voxels,
+            d1[STEPS]
+        );
+    }
+}
