@@ -1,8 +1,11 @@
 """Reliability: checkpoints resume bit-identically, survive SIGINT and kill -9, and a damaged or
-foreign checkpoint is refused with a clear message and exit status 2."""
+foreign checkpoint is refused with a clear message and exit status 2; a non-finite value stops
+a run with exit status 3 and keeps the last good checkpoint."""
 
+import csv
 import json
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -138,3 +141,79 @@ def test_memory_refusal_names_estimate_and_voxel_size():
         dw.Simulation(dw.presets.load("standard-wall", [("patch.h", "0.0004")]))
     msg = e.value.args[0]
     assert "GiB of memory is available; use patch.h ≥" in msg
+
+
+# small-wall with water-filled cavities freezing from the first step: ice pushes, the springs
+# stage moves voxels in every step.
+ICE = ["small-wall", "--set", "materials.space.theta_i=1.0", "--set", "climate.phases.0.temperature_c=-5",
+       "--set", "simulation.checkpoint_every=8", "-q", "--no-smooth", "--no-fields"]
+FAULT = {"DEEPWEATHER_TEST_NONFINITE": "springs:19"}  # test hook: a NaN where springs write, step 20
+
+
+def test_nonfinite_value_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    """A non-finite value from the springs stage stops the run with exit status 3 and one line
+    naming stage, step, voxel, cell, material and parameters; the checkpoint on disk stays the
+    good state of step 16; `resume` repeats the failure at the same step and leaves the
+    checkpoint alone, and (without the fault) ends identical to a run that never failed."""
+    out = tmp_path / "run"
+    env = {**os.environ, **FAULT}
+    r = subprocess.run([*CLI, "run", *ICE, "--out", str(out), "--steps", "24"], capture_output=True, text=True, env=env)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr and "panicked" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    line = lines[0]
+    assert re.search(r"non-finite position \(NaN\) produced by stage 4 \(springs\) in step 20 at voxel \d+ \(cell \d+, \d+, \d+; [a-z_]+\)", line), line
+    assert re.search(r"most likely responsible: materials\.[a-z_]+\.young_modulus_pa, .*mechanics\.iterations", line), line
+    assert f"the last good checkpoint (step 16) is kept in {out / 'checkpoint.ckpt'}" in line, line
+    assert "change one of these parameters" in line
+    assert not (out / "summary.json").exists()
+    rows = list(csv.DictReader(open(out / "stats.csv", newline="")))
+    assert rows[-1]["step"] == "20" and float(rows[-1]["nonfinite_values"]) >= 1
+    assert all(float(r["nonfinite_values"]) == 0 for r in rows[:-1])
+
+    # The checkpoint is the state of step 16 of a run that never failed.
+    scene = dw.Scene.from_toml(out / "scene.toml")
+    clean = dw.Simulation(scene)
+    clean.step(16)
+    kept = dw.Simulation.from_checkpoint(scene, out / "checkpoint.ckpt")
+    assert kept.step_index == 16 and kept.digest() == clean.digest()
+
+    # Resuming repeats the failure (same value at the same step) and keeps the checkpoint.
+    before = (out / "checkpoint.ckpt").read_bytes()
+    again = subprocess.run([*CLI, "resume", str(out), "-q"], capture_output=True, text=True, env=env)
+    assert again.returncode == 3 and again.stderr.strip() == line
+    assert (out / "checkpoint.ckpt").read_bytes() == before
+
+    # Without the fault, resume ends where an uninterrupted clean run ends.
+    done = cli("resume", out, "-q", "--digest", check=True)
+    clean.step(8)
+    assert digest_of(done.stdout) == clean.digest()
+
+
+def test_fault_hook_rejects_stages_without_floats(tmp_path):
+    env = {**os.environ, "DEEPWEATHER_TEST_NONFINITE": "connectivity:3"}
+    r = subprocess.run([*CLI, "run", "small-wall", "--out", str(tmp_path / "x"), "--steps", "5", "-q"], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "cannot inject a non-finite value after stage `connectivity`" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_python_api_raises_numerical_error_once_and_refuses_the_checkpoint(tmp_path):
+    scene = dw.presets.load("small-wall")
+    sim = dw.Simulation(scene)
+    sim._core._inject_nonfinite("water", 2)
+    with pytest.raises(dw.NumericalError) as e:
+        sim.step(10)
+    assert isinstance(e.value, dw.DeepweatherError)
+    message, stage, step, voxel = e.value.args
+    assert (stage, step, sim.step_index) == ("water", 3, 3)
+    info = sim.numerical_error
+    assert info["message"] == message and info["voxel"] == voxel and info["quantity"] == "saturation"
+    assert "simulation.dt" in info["parameters"] and info["material"] in dw.MATERIALS
+    assert sim.stats()["nonfinite_values"] == 1
+    sim.step(2)  # quarantined: stepping goes on, the error is not raised again
+    assert sim.step_index == 5
+    with pytest.raises(dw.CheckpointError, match="checkpoint not written, the state is unsound: non-finite saturation"):
+        sim.save_checkpoint(tmp_path / "c.ckpt")
+    assert not (tmp_path / "c.ckpt").exists()
+    assert dw.Simulation(scene).numerical_error is None

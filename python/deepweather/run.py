@@ -136,6 +136,17 @@ def _with(scene: Scene, overrides: list[tuple[str, str]]) -> Scene:
     return Scene(core, scene.source)
 
 
+def _inject_fault(sim: Simulation) -> None:
+    """The test hook of ``FAULT_ENV`` (see the module doc)."""
+    fault = os.environ.get(FAULT_ENV)
+    if fault:
+        stage, _, at = fault.partition(":")
+        try:
+            sim._core._inject_nonfinite(stage, int(at or 0))
+        except ValueError as e:
+            raise DeepweatherError(f"{FAULT_ENV}={fault}: {e}") from None
+
+
 def _is_empty(path: Path) -> bool:
     return not path.exists() or (path.is_dir() and not any(path.iterdir()))
 
@@ -168,6 +179,7 @@ def run(
         overrides.append(("simulation.steps", str(int(steps))))
     scene = _with(scene, overrides)
     sim = Simulation(scene, threads=threads)  # fails before any output is written
+    _inject_fault(sim)
     if out.exists() and overwrite:
         shutil.rmtree(out)
     (out / "frames").mkdir(parents=True, exist_ok=True)
@@ -202,6 +214,7 @@ def resume(
         scene = _with(scene, [("simulation.steps", str(int(steps)))])
         write_text_atomic(out / "scene.toml", f"# Resolved scene of a deepweather {__version__} run (resumed).\n" + scene.to_toml())
     sim = Simulation.from_checkpoint(scene, out / CHECKPOINT, threads=threads)
+    _inject_fault(sim)
     # Keep the stats up to the checkpoint, drop what came after it.
     rows = list(csv.reader(open(out / "stats.csv", newline=""))) if (out / "stats.csv").exists() else []
     header, body = (rows[0], rows[1:]) if rows else (list(sim.stats().keys()), [])
@@ -241,13 +254,6 @@ def _drive(
             handlers[s] = signal.signal(s, on_signal)
         except ValueError:  # not the main thread
             pass
-    fault = os.environ.get(FAULT_ENV)
-    if fault:
-        stage, _, at = fault.partition(":")
-        try:
-            sim._core._inject_nonfinite(stage, int(at or 0))
-        except ValueError as e:
-            raise DeepweatherError(f"{FAULT_ENV}={fault}: {e}") from None
     t_start = time.perf_counter()
     step_ms: list[float] = []
     start_step = sim.step_index
