@@ -24,6 +24,7 @@ fuzz_target!(|data: &[u8]| {
     };
     if let Ok(mut sim) = Simulation::from_checkpoint(scene.clone(), &bytes, "fuzz", 1) {
         let _ = sim.digest();
+        let _ = deepweather_core::numerics::first_nonfinite_in_state(&sim.state);
         sim.step();
     }
 });
