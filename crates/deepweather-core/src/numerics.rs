@@ -40,6 +40,7 @@ use crate::particles::ParticleSet;
 use crate::sim::StepContext;
 use crate::state::{State, WaterLedger};
 use crate::stats::STAGES;
+use crate::voxel::VoxelSet;
 
 /// A quantity that can hold a non-finite value.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -263,9 +264,8 @@ fn scan(name: &str, state: &mut State, mark: &Mark) -> Vec<Finding> {
         }
         "reactions" => {
             saturation(state, &mut found);
-            let products = std::mem::take(&mut state.reactions.products);
-            growth_energy(state, products.iter().map(|&v| v as usize), &mut found);
-            state.reactions.products = products;
+            let products = state.reactions.products.iter().map(|&v| v as usize);
+            growth_energy(&mut state.voxels, products, &mut found);
             ledger(&mut state.water, &mut found);
         }
         "expansion" => {
@@ -321,14 +321,9 @@ fn scan(name: &str, state: &mut State, mark: &Mark) -> Vec<Finding> {
             }
         }
         "growth" => {
-            let mut ids: Vec<usize> = state
-                .reactions
-                .products
-                .iter()
-                .map(|&v| v as usize)
-                .collect();
-            ids.extend(mark.voxels..state.voxels.len());
-            growth_energy(state, ids.iter().copied(), &mut found);
+            let created = mark.voxels..state.voxels.len();
+            let products = state.reactions.products.iter().map(|&v| v as usize);
+            growth_energy(&mut state.voxels, products.chain(created), &mut found);
             let v = &mut state.voxels;
             for i in mark.voxels..v.len() {
                 if !v.saturation[i].is_finite() {
@@ -378,8 +373,7 @@ fn saturation(state: &mut State, found: &mut Vec<Finding>) {
     }
 }
 
-fn growth_energy(state: &mut State, ids: impl Iterator<Item = usize>, found: &mut Vec<Finding>) {
-    let v = &mut state.voxels;
+fn growth_energy(v: &mut VoxelSet, ids: impl Iterator<Item = usize>, found: &mut Vec<Finding>) {
     for i in ids {
         if !v.growth[i].is_finite() {
             found.push(finding(Quantity::Growth, i, v.growth[i]));
