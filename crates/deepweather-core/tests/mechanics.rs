@@ -329,13 +329,19 @@ fn relaxation_stays_finite_and_bounded() {
 }
 
 /// 10,000 steps of `standard-wall` (rain, a wet stretch of its iron pipe, all nine stages) at
-/// a coarser voxel (h = 11 mm, 121k voxels, so that it runs in minutes): no non-finite value is
+/// a coarser voxel (h = 11 mm, 121k voxels), corrosion 10× faster (the stretch corrodes through
+/// in the first ~100 steps: the hardest loading, then 9,900 steps of aftermath) and a fifth of
+/// the rain particles, so that it runs in minutes: no non-finite value is
 /// produced or reported, and the quasi-static kinetic energy stays below that of every voxel
 /// moving h per step, Σ ½·m·(h/dt)². Damage must happen (springs break, voxels fall), or the
 /// test proves nothing. `standard_wall_full_size_ten_thousand_steps` is the full-size run.
 #[test]
 fn standard_wall_ten_thousand_steps_stay_finite() {
-    ten_thousand_steps(&[("patch.h", "0.011")]);
+    ten_thousand_steps(&[
+        ("patch.h", "0.011"),
+        ("simulation.time_acceleration", "1e7"),
+        ("rain.particles_per_s", "100"),
+    ]);
 }
 
 /// The same at the preset's own 5.5 mm voxel (968k voxels): about an hour in release.
@@ -364,7 +370,7 @@ fn ten_thousand_steps(overrides: &[(&str, &str)]) {
             "step {step}: KE {ke} J (bound {bound})"
         );
         ke_max = ke_max.max(ke);
-        if step % 1000 == 0 {
+        if step % 500 == 0 {
             println!(
                 "step {step}: broken {} fallen {} rust {:.3} L KE {ke:.3e} J; ms {:?}",
                 stat(&s, "springs_broken"),
