@@ -27,7 +27,7 @@ use crate::state::State;
 /// First bytes of every checkpoint.
 pub const MAGIC: [u8; 8] = *b"DWCKPT\r\n";
 /// Version of the layout and payload; bumped whenever either changes.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 const HEADER: usize = 8 + 4 + 8 + 8 + 4;
 
 /// Why a checkpoint could not be written or used.

@@ -7,7 +7,8 @@
 //! wrapped around an obstacle (e.g. a shell of cover around a pipe) breaks off at it: the
 //! voxels with clear access fall, their springs to the blocked rest break, and the rest stays
 //! loose. A piece with no clear voxel stays loose and is checked again every step (what
-//! blocks it may fall later). A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
+//! blocks it may fall later). A rigid brick ([`crate::rigid`]) never breaks: it falls whole
+//! or stays. A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
 //! removed from the arrays), leave the occupancy lattice, drop their springs (all of which
 //! joined voxels of the piece), and the piece is recorded with the step and time it fell.
 //! After falls the `EXPOSED` flags are refreshed, so what was beneath meets rain and air.
@@ -30,6 +31,9 @@ pub struct FallenPiece {
     pub time_s: f64,
     /// Its voxels, ascending.
     pub voxels: Vec<u32>,
+    /// Voxels the run had when it fell (with the fall steps, this says what the wall was then:
+    /// [`crate::fall_dynamics`]).
+    pub wall_voxels: u32,
 }
 
 /// Loose pieces waiting to fall, and fallen pieces.
@@ -52,6 +56,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         solver,
         pieces,
         events,
+        rigid,
         ..
     } = state;
     solver.sync(voxels);
@@ -73,7 +78,25 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     || solver.stamp[w as usize] == epoch
             })
         };
-        let (clear, blocked): (Vec<u32>, Vec<u32>) = piece.iter().partition(|&&v| is_clear(v));
+        let (mut clear, mut blocked): (Vec<u32>, Vec<u32>) =
+            piece.iter().partition(|&&v| is_clear(v));
+        // A rigid brick falls whole or not at all: one blocked voxel holds all of it.
+        if !rigid.bricks.is_empty() && !blocked.is_empty() {
+            let held: std::collections::BTreeSet<usize> = blocked
+                .iter()
+                .filter_map(|&v| rigid.brick_of(voxels, v as usize))
+                .collect();
+            if !held.is_empty() {
+                let (keep, hold): (Vec<u32>, Vec<u32>) = clear.iter().partition(|&&v| {
+                    rigid
+                        .brick_of(voxels, v as usize)
+                        .is_none_or(|b| !held.contains(&b))
+                });
+                clear = keep;
+                blocked.extend(hold);
+                blocked.sort_unstable();
+            }
+        }
         if clear.is_empty() {
             still.push(piece);
             continue;
@@ -114,6 +137,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             step: ctx.step,
             time_s: ctx.time_s + ctx.dt,
             voxels: piece,
+            wall_voxels: voxels.len() as u32,
         });
         any = true;
     }

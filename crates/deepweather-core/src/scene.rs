@@ -308,9 +308,12 @@ pub struct SimulationParams {
     pub transport: Transport,
     /// Chemical time acceleration: reactions advance this many seconds per simulated second.
     pub time_acceleration: f64,
-    /// Bricks move as rigid bodies (rotation and translation) when true.
-    pub rigid_bricks: bool,
-    /// Fallen pieces drop under gravity as rigid bodies instead of vanishing.
+    /// When bricks move as rigid bodies (translation and rotation, paper §4.3.3): `false`
+    /// never, `true` always, or a number: bricks whose material's Young's modulus is at least
+    /// this many Pa (the paper's "rigidity threshold"). Default `false`.
+    pub rigid_bricks: RigidBricks,
+    /// Fallen pieces drop under gravity as rigid bodies (rapier3d) onto the ground and are
+    /// exported as an animation, instead of vanishing (parameters in `[falls]`).
     pub animate_falls: bool,
     /// A checkpoint every this many steps (0 = none).
     pub checkpoint_every: u64,
@@ -326,10 +329,151 @@ impl Default for SimulationParams {
             threads: 0,
             transport: Transport::Particles,
             time_acceleration: 1.0e5,
-            rigid_bricks: false,
+            rigid_bricks: RigidBricks::Never,
             animate_falls: false,
             checkpoint_every: 500,
         }
+    }
+}
+
+/// The rigidity threshold of paper §4.3.3: which bricks move as rigid bodies. In TOML
+/// `rigid_bricks = false` (never), `true` (always) or a Young's modulus in Pa (bricks whose
+/// material's E is at least this are rigid, the others stay stiff springs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RigidBricks {
+    Never,
+    Always,
+    /// Bricks with E ≥ this value, Pa, are rigid.
+    AboveModulusPa(f64),
+}
+
+impl RigidBricks {
+    /// Whether a brick of Young's modulus `e_pa` is rigid.
+    pub fn is_rigid(&self, e_pa: f64) -> bool {
+        match *self {
+            RigidBricks::Never => false,
+            RigidBricks::Always => true,
+            RigidBricks::AboveModulusPa(t) => e_pa >= t,
+        }
+    }
+
+    /// Whether any brick can be rigid.
+    pub fn enabled(&self) -> bool {
+        *self != RigidBricks::Never
+    }
+}
+
+impl Serialize for RigidBricks {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            RigidBricks::Never => s.serialize_bool(false),
+            RigidBricks::Always => s.serialize_bool(true),
+            RigidBricks::AboveModulusPa(t) => s.serialize_f64(t),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RigidBricks {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = RigidBricks;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a boolean or a Young's modulus threshold in Pa")
+            }
+            fn visit_bool<E: serde::de::Error>(self, b: bool) -> Result<RigidBricks, E> {
+                Ok(if b {
+                    RigidBricks::Always
+                } else {
+                    RigidBricks::Never
+                })
+            }
+            fn visit_f64<E: serde::de::Error>(self, x: f64) -> Result<RigidBricks, E> {
+                Ok(RigidBricks::AboveModulusPa(x))
+            }
+            fn visit_i64<E: serde::de::Error>(self, x: i64) -> Result<RigidBricks, E> {
+                Ok(RigidBricks::AboveModulusPa(x as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, x: u64) -> Result<RigidBricks, E> {
+                Ok(RigidBricks::AboveModulusPa(x as f64))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// Animated falls (`simulation.animate_falls`, DESIGN §8): fallen pieces as rigid bodies
+/// (rapier3d) under gravity that collide with a ground plane, the wall and each other.
+/// Sources of the defaults are in `docs/MODEL.md`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FallParams {
+    /// Height of the ground plane, patch y, m. Default 0 (the bottom edge of the patch).
+    pub ground_y_m: f64,
+    /// Coulomb friction coefficient of every contact. Default 0.6.
+    pub friction: f64,
+    /// Coefficient of restitution of every contact. Default 0.1.
+    pub restitution: f64,
+    /// Speed at which a piece leaves its socket along the outward normal before it falls
+    /// freely, m/s. Default 0.3.
+    pub eject_speed_m_s: f64,
+    /// Animation (playback) seconds per simulation step: the weathering timeline of the
+    /// animation; falls play in real time on it. Default 0.01 (1000 steps = 10 s).
+    pub seconds_per_step: f64,
+    /// Longest physics time step, s. Default 1/240.
+    pub substep_s: f64,
+    /// Longest time a piece moves after its fall before it is held at rest, s. Default 10.
+    pub settle_s: f64,
+    /// Keyframes per second of the animation tracks. Default 60.
+    pub key_rate_hz: f64,
+}
+
+impl Default for FallParams {
+    fn default() -> Self {
+        FallParams {
+            ground_y_m: 0.0,
+            friction: 0.6,
+            restitution: 0.1,
+            eject_speed_m_s: 0.3,
+            seconds_per_step: 0.01,
+            substep_s: 1.0 / 240.0,
+            settle_s: 10.0,
+            key_rate_hz: 60.0,
+        }
+    }
+}
+
+impl FallParams {
+    /// Checks every range; errors name the key path under `falls.`.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let f = self;
+        range("falls.ground_y_m", f.ground_y_m, -1e4, 1e4, "m")?;
+        range(
+            "falls.friction",
+            f.friction,
+            0.0,
+            10.0,
+            "Coulomb coefficient",
+        )?;
+        range("falls.restitution", f.restitution, 0.0, 1.0, "0–1")?;
+        range(
+            "falls.eject_speed_m_s",
+            f.eject_speed_m_s,
+            1e-3,
+            100.0,
+            "m/s",
+        )?;
+        range(
+            "falls.seconds_per_step",
+            f.seconds_per_step,
+            1e-4,
+            100.0,
+            "animation s per step",
+        )?;
+        range("falls.substep_s", f.substep_s, 1e-5, 0.05, "s")?;
+        range("falls.settle_s", f.settle_s, 0.01, 1e4, "s")?;
+        range("falls.key_rate_hz", f.key_rate_hz, 1.0, 1e4, "1/s")?;
+        Ok(())
     }
 }
 
@@ -494,6 +638,8 @@ pub struct Scene {
     pub simulation: SimulationParams,
     /// Reactions, springs, breakage and cracks.
     pub mechanics: MechanicsParams,
+    /// Animated falls (with `simulation.animate_falls`).
+    pub falls: FallParams,
     /// Overrides of material parameters, by material name.
     pub materials: BTreeMap<String, MaterialParamsOverride>,
 }
@@ -530,6 +676,7 @@ impl Default for Scene {
             rain: RainParams::default(),
             simulation: SimulationParams::default(),
             mechanics: MechanicsParams::default(),
+            falls: FallParams::default(),
             materials: BTreeMap::new(),
         }
     }
@@ -899,7 +1046,17 @@ impl Scene {
             1e12,
             "(dimensionless, ≥ 1)",
         )?;
+        if let RigidBricks::AboveModulusPa(t) = s.rigid_bricks {
+            range(
+                "simulation.rigid_bricks",
+                t,
+                0.0,
+                1e13,
+                "true, false or the Young's modulus in Pa above which bricks are rigid",
+            )?;
+        }
         self.mechanics.validate()?;
+        self.falls.validate()?;
 
         for (name, o) in &self.materials {
             let path = format!("materials.{name}");

@@ -354,6 +354,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         lattice,
         voxels,
         solver,
+        rigid,
         ..
     } = state;
     solver.sync(voxels);
@@ -413,6 +414,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             break;
         }
         sweeps += 1;
+        // Rigid bricks (crate::rigid) leave the per-voxel update and are relaxed whole below.
+        let rigid_bricks = rigid.take_active(ctx, lattice, voxels, &mut active);
         for b in buckets.iter_mut() {
             b.clear();
         }
@@ -449,6 +452,17 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 }
             }
         }
+        rigid.relax(
+            ctx,
+            &rigid_bricks,
+            lattice,
+            voxels,
+            solver,
+            &pairs,
+            tol,
+            &mut touched,
+            &mut moved,
+        );
         let epoch = solver.next_epoch();
         let mut next = Vec::with_capacity(moved.len() * 4);
         for &v in &moved {

@@ -77,6 +77,12 @@ pub struct State {
     pub cracks: crate::cracks::CrackSet,
     /// Loose and fallen pieces (`connectivity`, `falling`).
     pub pieces: crate::falling::PieceSet,
+    /// Rigid bricks (`rigid`, used by `springs`): derived from the voxels, not checkpointed.
+    #[serde(skip)]
+    pub rigid: crate::rigid::RigidSet,
+    /// Animated falls (`fall_dynamics`): a cache rebuilt from the fall record, not checkpointed.
+    #[serde(skip)]
+    pub fall_cache: crate::fall_dynamics::FallCache,
     /// Water particles in flight (stage 1).
     pub particles: ParticleSet,
     /// Derived water parameters, rain area and scratch of stage 1.
