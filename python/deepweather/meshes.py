@@ -89,7 +89,10 @@ def fallen_grid(sim) -> VoxelGrid | None:
         return None
     h = sim.scene.h
     margin = sim.lattice_dims[3]
-    pos = sim.positions[fallen].astype(np.float64)
+    from deepweather.animation import animate_falls, posed_positions
+
+    # With animated falls the pieces are where their fall has taken them (on the ground).
+    pos = (posed_positions(sim) if animate_falls(sim.scene) else sim.positions.astype(np.float64))[fallen]
     idx = np.floor(pos / h).astype(np.int64)
     idx[:, 2] += margin
     lo = idx.min(0)

@@ -11,7 +11,9 @@ Layout of ``DIR``:
 - ``stats.csv`` — one row per step (the initial state is step 0);
 - ``checkpoint.ckpt`` — the last checkpoint (every ``simulation.checkpoint_every`` steps, on
   interrupt and at the end);
-- ``summary.json`` — totals and timings of the run.
+- ``summary.json`` — totals and timings of the run, the fallen pieces and their fall times;
+- ``animation.glb``, ``animation.usdc`` — with ``simulation.animate_falls``: the run as one
+  animation, wall snapshots and falling pieces (``animation.py``).
 
 Every file appears complete or not at all: it is written aside and renamed into place.
 """
@@ -272,6 +274,7 @@ def _drive(
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
+    animation = _write_animation(sim, scene, out, frames, outputs)
     wall = time.perf_counter() - t_start
     final = sim.stats()
     summary = {
@@ -297,11 +300,50 @@ def _drive(
         "final": final,
         "frames": frames,
         "outputs_skipped": outputs.skipped,
+        "fallen_pieces": [
+            {"id": int(p["id"]), "step": int(p["step"]), "time_s": float(p["time_s"]), "voxels": int(len(p["voxels"]))}
+            for p in sim._core.fallen_pieces()
+        ],
+        "rigid_s": sim._core.rigid_stage_seconds()[1],
+        "fall_dynamics_s": sim._core.fall_dynamics_s,
+        "animation": animation,
         "digest": sim.digest(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _write_animation(sim: Simulation, scene: Scene, out: Path, frames: list[str], outputs: SnapshotOutputs) -> dict | None:
+    """With ``simulation.animate_falls``: ``animation.glb`` and ``animation.usdc`` (usd-core),
+    and what summary.json records of them."""
+    import re
+
+    from deepweather import animation as anim
+
+    if not anim.animate_falls(scene):
+        return None
+    voxel_frames = sorted({int(m.group(1)): out / f for f in frames if (m := re.fullmatch(r"frames/(\d{6})\.glb", f))}.items())
+    data = anim.collect(sim, voxel_frames)
+    written = []
+    if _atomic(out / "animation.glb", lambda p: anim.write_gltf(data, p)):
+        written.append("animation.glb")
+    if anim.have_usd():
+        if _atomic(out / "animation.usdc", lambda p: anim.write_usd(data, p)):
+            written.append("animation.usdc")
+    else:
+        outputs.skipped["animation.usdc"] = "needs usd-core: pip install 'deepweather[animation]'"
+    tl = data["timeline"]
+    pieces = anim.piece_times(data)
+    ends = [p["rest_s"] or 0.0 for p in pieces] + [tl.at(tl.steps[-1]) if tl.steps else 0.0]
+    return {
+        "files": written,
+        "seconds_per_step": tl.sps,
+        "lead_in_s": tl.lead_in_s,
+        "duration_s": max(ends),
+        "snapshot_steps": tl.steps,
+        "pieces": pieces,
+    }
 
 
 def _checkpoint_every(scene: Scene) -> int:

@@ -166,5 +166,11 @@ class Simulation:
         materials in ``hide`` are left out as if they were air (a cutaway)."""
         self._core.export_glb(os.fspath(path), list(hide))
 
+    def fall_tracks(self, finish: bool = False) -> list[dict]:
+        """Animated falls (``simulation.animate_falls``): the motion of every fallen piece on the
+        animation timeline so far (with ``finish``: until every piece rests). See
+        ``_core.Simulation.fall_tracks``; empty when falls are not animated."""
+        return self._core.fall_tracks(finish)
+
     def __repr__(self) -> str:
         return f"Simulation({self.scene.source!r}, step={self.step_index}, voxels={self.voxel_count})"

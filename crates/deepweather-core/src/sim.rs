@@ -374,6 +374,8 @@ impl Simulation {
         for (i, s) in STAGES.iter().enumerate() {
             row.push((format!("ms_{s}"), self.times.last[i].as_secs_f64() * 1000.0));
         }
+        // The rigid-brick updates, part of ms_springs (crate::rigid).
+        row.push(("ms_rigid".into(), self.state.rigid.last_s * 1000.0));
         row
     }
 

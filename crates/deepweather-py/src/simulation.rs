@@ -16,6 +16,8 @@ use crate::scene::PyScene;
 #[pyclass(name = "Simulation", module = "deepweather._core")]
 pub struct PySimulation {
     inner: Simulation,
+    /// Seconds spent in the fall dynamics (`fall_tracks`).
+    fall_seconds: f64,
 }
 
 fn vec3<'py>(py: Python<'py>, data: &[[f32; 3]]) -> PyResult<Bound<'py, PyArray2<f32>>> {
@@ -41,7 +43,10 @@ impl PySimulation {
         let inner = py
             .allow_threads(|| Simulation::new(s, threads))
             .map_err(scene_err)?;
-        Ok(PySimulation { inner })
+        Ok(PySimulation {
+            inner,
+            fall_seconds: 0.0,
+        })
     }
 
     /// Continues a run from the checkpoint file at `path`, which must belong to `scene`.
@@ -60,7 +65,10 @@ impl PySimulation {
                 Simulation::from_checkpoint(s, &bytes, &path.display().to_string(), threads)
             })
             .map_err(checkpoint_err)?;
-        Ok(PySimulation { inner })
+        Ok(PySimulation {
+            inner,
+            fall_seconds: 0.0,
+        })
     }
 
     /// Writes a checkpoint of the whole state to `path` atomically.
@@ -243,6 +251,95 @@ impl PySimulation {
             d.set_item("time_s", p.time_s)?;
             d.set_item("voxels", PyArray1::from_slice(py, &p.voxels))?;
             out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Animated falls (`simulation.animate_falls`): the motion of every fallen piece on the
+    /// animation timeline, advanced to the current step (and, with `finish`, until every piece
+    /// rests). A list of dicts: `piece`, `start_s`, `release_s`, `landed_s`, `rest_s` (animation
+    /// s, None when not reached), `release_height_m`, `com` (patch axes, m), `mass_kg`, `times`
+    /// (K,), `translations` (K, 3: centre of mass, patch axes), `rotations` (K, 4: x, y, z, w).
+    #[pyo3(signature = (finish = false))]
+    fn fall_tracks<'py>(&mut self, py: Python<'py>, finish: bool) -> PyResult<Bound<'py, PyList>> {
+        let sim = &mut self.inner;
+        let tracks = py.allow_threads(|| {
+            let t0 = std::time::Instant::now();
+            let t = deepweather_core::fall_dynamics::advance(sim, finish).to_vec();
+            (t, t0.elapsed().as_secs_f64())
+        });
+        let (tracks, secs) = tracks;
+        self.fall_seconds += secs;
+        let out = PyList::empty(py);
+        for t in tracks {
+            let d = PyDict::new(py);
+            d.set_item("piece", t.piece)?;
+            d.set_item("start_s", t.start_s)?;
+            d.set_item("release_s", t.release_s)?;
+            d.set_item("landed_s", t.landed_s)?;
+            d.set_item("rest_s", t.rest_s)?;
+            d.set_item("release_height_m", t.release_height_m)?;
+            d.set_item("com", t.com.to_vec())?;
+            d.set_item("mass_kg", t.mass_kg)?;
+            d.set_item("times", PyArray1::from_vec(py, t.times))?;
+            d.set_item("translations", vec3(py, &t.translations)?)?;
+            let n = t.rotations.len();
+            let flat: Vec<f32> = t.rotations.iter().flatten().copied().collect();
+            d.set_item("rotations", PyArray1::from_vec(py, flat).reshape([n, 4])?)?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Wall-clock seconds spent in the fall dynamics so far (`fall_tracks`).
+    #[getter]
+    fn fall_dynamics_s(&self) -> f64 {
+        self.fall_seconds
+    }
+
+    /// Wall-clock seconds spent in the rigid-brick updates (part of the springs stage): (last
+    /// step, all steps), and brick updates in the last step.
+    fn rigid_stage_seconds(&self) -> (f64, f64, u64) {
+        let r = &self.inner.state.rigid;
+        (r.last_s, r.total_s, r.last_updates)
+    }
+
+    /// Voxel surface mesh of fallen piece `piece` around `origin` (patch axes, m; e.g. its
+    /// centre of mass): a list of (material name, positions (N, 3) glTF axes, normals (N, 3),
+    /// indices (M,) uint32).
+    #[allow(clippy::type_complexity)]
+    fn piece_mesh<'py>(
+        &self,
+        py: Python<'py>,
+        piece: usize,
+        origin: [f32; 3],
+    ) -> PyResult<Vec<(String, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)>> {
+        let sim = &self.inner;
+        let Some(p) = sim.fallen_pieces().get(piece) else {
+            return Err(PyIndexError::new_err(format!("no fallen piece {piece}")));
+        };
+        let member: std::collections::HashSet<u32> = p.voxels.iter().copied().collect();
+        let s = &sim.state;
+        let meshes = py.allow_threads(|| {
+            surface_mesh(&s.lattice, &s.voxels, |v| member.contains(&(v as u32)))
+        });
+        let o = [origin[0], origin[1], -origin[2]];
+        let mut out = Vec::new();
+        for m in meshes {
+            if m.indices.is_empty() {
+                continue;
+            }
+            let pos: Vec<[f32; 3]> = m
+                .positions
+                .iter()
+                .map(|p| [p[0] - o[0], p[1] - o[1], p[2] - o[2]])
+                .collect();
+            out.push((
+                m.name.clone(),
+                vec3(py, &pos)?,
+                vec3(py, &m.normals)?,
+                PyArray1::from_vec(py, m.indices),
+            ));
         }
         Ok(out)
     }
