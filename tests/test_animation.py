@@ -10,12 +10,13 @@ import pytest
 from deepweather import run
 from deepweather.scene import Scene
 
-# The mechanics test `freezing_behind_plaster_pushes_it_off_and_bricks_stay`, with its water
-# given as initial water contents: a water-filled gap behind 15 mm of render freezes.
+# The mechanics test `freezing_behind_plaster_pushes_it_off_and_bricks_stay` at h = 10 mm, with
+# its water given as initial water contents: a water-filled gap behind 15 mm of render freezes
+# and the render falls off in ~140 small pieces within the first steps.
 SCENE = """
 [patch]
 size = [0.15, 0.15, 0.08]
-h = 0.005
+h = 0.01
 air_margin = 0.02
 
 [[layers]]
@@ -44,8 +45,8 @@ temperature_c = -5.0
 
 [simulation]
 dt = 60.0
-steps = 120
-snapshot_every = 40
+steps = 60
+snapshot_every = 20
 animate_falls = true
 rigid_bricks = true
 
@@ -95,9 +96,10 @@ def test_pieces_fall_and_the_run_records_their_times(animated_run):
 def test_pieces_end_at_rest_on_the_ground(animated_run):
     out, summary = animated_run
     for p in summary["animation"]["pieces"]:
+        # it lands (on the ground or on the pieces already there) and comes to rest
         assert p["landed_s"] is not None and p["rest_s"] is not None, p
-        assert p["landed_s"] > p["release_s"] >= p["animation_s"]
-        # its centre of mass rests above the ground, within a piece's size of it
+        assert p["rest_s"] > p["landed_s"] > p["release_s"] >= p["animation_s"]
+        # its centre of mass rests on the ground (ground_y_m = -0.3), within a few pieces of it
         y = p["rest_position_m"][1]
         assert -0.3 < y < -0.3 + 0.1, p
 

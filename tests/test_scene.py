@@ -57,6 +57,14 @@ BAD = [
     ("enormous lattice", GOOD.replace("size = [0.1, 0.1, 0.05]", "size = [100.0, 100.0, 1.0]"),
      "patch: 20000×20000×206 = 82400000000 lattice cells is more than the 4000000000 allowed; raise patch.h or shrink patch.size"),
     ("not utf-8", None, "(file): not UTF-8 text (invalid byte at offset 3)"),
+    ("rigidity threshold below zero", GOOD + "[simulation]\nrigid_bricks = -1.0\n",
+     "simulation.rigid_bricks: -1 is out of range: allowed 0 to 1e13 (true, false or the Young's modulus in Pa above which bricks are rigid)"),
+    ("rigidity threshold of the wrong type", GOOD + '[simulation]\nrigid_bricks = "yes"\n',
+     'simulation.rigid_bricks: invalid type: string "yes", expected a boolean or a Young\'s modulus threshold in Pa'),
+    ("restitution above one", GOOD + "[falls]\nrestitution = 2.0\n",
+     "falls.restitution: 2 is out of range: allowed 0 to 1 (0–1)"),
+    ("unknown falls key", GOOD + "[falls]\nground = 0.0\n",
+     "falls.ground: unknown field `ground`, expected one of `ground_y_m`, `friction`, `restitution`, `eject_speed_m_s`, `seconds_per_step`, `substep_s`, `settle_s`, `key_rate_hz`"),
 ]
 
 
@@ -83,6 +91,14 @@ def test_good_scene_and_overrides(tmp_path):
     again = tmp_path / "again.toml"
     again.write_text(resolved)
     assert dw.Scene.from_toml(again).to_toml() == resolved
+
+
+@pytest.mark.parametrize("value, written", [("true", "true"), ("false", "false"), ("5e9", "5000000000.0"), ("12000000000", "12000000000.0")])
+def test_rigid_bricks_is_a_flag_or_a_threshold(value, written):
+    """`rigid_bricks` keeps accepting true/false and takes a Young's modulus threshold (Pa); the
+    resolved scene writes it back as given."""
+    scene = dw.Scene.from_preset("small-wall", [("simulation.rigid_bricks", value)])
+    assert f"rigid_bricks = {written}" in scene.to_toml()
 
 
 def test_override_errors_name_the_flag():

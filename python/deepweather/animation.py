@@ -313,7 +313,7 @@ def have_usd() -> bool:
 
 def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
     """``animation.usdc``: the same prims with USD time samples (module doc)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, Tf, Usd, UsdGeom, Vt
 
     path = Path(path)
     looks = {n: (rgb, m, r) for n, rgb, m, r in _core.material_looks()}
@@ -332,7 +332,7 @@ def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
 
     def mesh(parent: str, prims):
         for k, (mat, pos, nrm, idx) in enumerate(prims):
-            m = UsdGeom.Mesh.Define(stage, f"{parent}/{Sdf.Path.MakeValidIdentifier(mat)}_{k}")
+            m = UsdGeom.Mesh.Define(stage, f"{parent}/{Tf.MakeValidIdentifier(mat)}_{k}")
             m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pos, np.float32)))
             m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(idx) // 3, 3, np.int32)))
             m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx, np.int32)))

@@ -36,8 +36,12 @@ use crate::state::State;
 /// Voxels of the wall skin behind the front-most voxel of each column.
 const SKIN_CELLS: usize = 4;
 /// Rapier's length unit (typical object size), m: sets its contact tolerances (0.1 mm allowed
-/// penetration) and sleep thresholds (5 mm/s).
+/// penetration).
 const LENGTH_UNIT_M: f32 = 0.1;
+/// A body at rest: slower than 2 cm/s (in length units) and 0.3 rad/s for 0.3 s.
+const SLEEP_LINEAR: f32 = 0.2;
+const SLEEP_ANGULAR_RAD_S: f32 = 0.3;
+const SLEEP_AFTER_S: f32 = 0.3;
 
 /// The motion of one fallen piece on the animation timeline (patch axes, seconds).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -50,7 +54,7 @@ pub struct FallTrack {
     pub release_s: Option<f64>,
     /// Height of its lowest point above the ground at release, m.
     pub release_height_m: f64,
-    /// First contact with the ground.
+    /// First contact with the ground or another piece (the end of its free fall).
     pub landed_s: Option<f64>,
     /// When it last came to rest.
     pub rest_s: Option<f64>,
@@ -294,14 +298,23 @@ impl FallWorld {
                 track.rest_s = Some(t);
             }
             if track.landed_s.is_none() && b.phase == Phase::Falling {
-                if let Some(c) = self
+                // First contact with the ground or with another piece (not the wall).
+                let landed = self
                     .world
                     .narrow_phase
-                    .contact_pair(self.ground, b.collider)
-                {
-                    if c.has_any_active_contact() {
-                        track.landed_s = Some(t);
-                    }
+                    .contact_pairs_with(b.collider)
+                    .any(|c| {
+                        let other = if c.collider1 == b.collider {
+                            c.collider2
+                        } else {
+                            c.collider1
+                        };
+                        c.has_any_active_contact()
+                            && (other == self.ground
+                                || self.world.colliders[other].parent() != Some(self.wall_body))
+                    });
+                if landed {
+                    track.landed_s = Some(t);
                 }
             }
         }
@@ -504,6 +517,10 @@ impl FallWorld {
             self.world
                 .colliders
                 .insert_with_parent(collider, handle, &mut self.world.bodies);
+        let act = self.world.bodies[handle].activation_mut();
+        act.normalized_linear_threshold = SLEEP_LINEAR;
+        act.angular_threshold = SLEEP_ANGULAR_RAD_S;
+        act.time_until_sleep = SLEEP_AFTER_S;
         let t = self.time_s;
         let mut track = FallTrack {
             piece: piece.id,

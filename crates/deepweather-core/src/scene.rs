@@ -422,7 +422,8 @@ pub struct FallParams {
     pub seconds_per_step: f64,
     /// Longest physics time step, s. Default 1/240.
     pub substep_s: f64,
-    /// Longest time a piece moves after its fall before it is held at rest, s. Default 10.
+    /// Longest time a piece moves after its release (or a wake-up) before it is held at rest,
+    /// s. Default 4.
     pub settle_s: f64,
     /// Keyframes per second of the animation tracks. Default 60.
     pub key_rate_hz: f64,
@@ -437,7 +438,7 @@ impl Default for FallParams {
             eject_speed_m_s: 0.3,
             seconds_per_step: 0.01,
             substep_s: 1.0 / 240.0,
-            settle_s: 10.0,
+            settle_s: 4.0,
             key_rate_hz: 60.0,
         }
     }

@@ -313,7 +313,14 @@ impl PySimulation {
         py: Python<'py>,
         piece: usize,
         origin: [f32; 3],
-    ) -> PyResult<Vec<(String, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<u32>>)>> {
+    ) -> PyResult<
+        Vec<(
+            String,
+            Bound<'py, PyArray2<f32>>,
+            Bound<'py, PyArray2<f32>>,
+            Bound<'py, PyArray1<u32>>,
+        )>,
+    > {
         let sim = &self.inner;
         let Some(p) = sim.fallen_pieces().get(piece) else {
             return Err(PyIndexError::new_err(format!("no fallen piece {piece}")));
