@@ -95,7 +95,9 @@ def test_pieces_fall_and_the_run_records_their_times(animated_run):
 
 def test_pieces_end_at_rest_on_the_ground(animated_run):
     out, summary = animated_run
-    for p in summary["animation"]["pieces"]:
+    solid = [p for p in summary["animation"]["pieces"] if p["mass_kg"] > 0]
+    assert len(solid) > 0.5 * len(summary["animation"]["pieces"])
+    for p in solid:
         # it lands (on the ground or on the pieces already there) and comes to rest
         assert p["landed_s"] is not None and p["rest_s"] is not None, p
         assert p["rest_s"] > p["landed_s"] > p["release_s"] >= p["animation_s"]
@@ -120,7 +122,7 @@ def test_gltf_has_a_channel_per_fallen_piece_at_its_fall_time(animated_run):
     by_node = {}
     for ch in anim.channels:
         by_node.setdefault(ch.target.node, {})[ch.target.path] = anim.samplers[ch.sampler]
-    pieces = summary["animation"]["pieces"]
+    pieces = [p for p in summary["animation"]["pieces"] if p["mass_kg"] > 0]  # cavity air has no node
     for p in pieces:
         node = names[f"piece_{p['piece']:04d}"]
         chans = by_node[node]
@@ -148,7 +150,7 @@ def test_usd_has_time_samples_over_the_frame_range(animated_run):
     assert stage.GetStartTimeCode() == 0
     assert stage.GetEndTimeCode() >= last * fps - 1e-6
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
-    for p in a["pieces"]:
+    for p in [p for p in a["pieces"] if p["mass_kg"] > 0]:
         prim = stage.GetPrimAtPath(f"/deepweather/pieces/piece_{p['piece']:04d}")
         op = UsdGeom.Xformable(prim).GetOrderedXformOps()[0]
         samples = op.GetTimeSamples()
@@ -168,7 +170,7 @@ def test_blender_imports_the_gltf_with_a_working_timeline(animated_run):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.gltf(filepath=str(out / "animation.glb"))
     pieces = [o for o in bpy.data.objects if o.name.startswith("piece_")]
-    assert len(pieces) == len(summary["animation"]["pieces"])
+    assert len(pieces) == len([p for p in summary["animation"]["pieces"] if p["mass_kg"] > 0])
     animated = [o for o in pieces if o.animation_data and o.animation_data.action]
     assert len(animated) == len(pieces)
     scene = bpy.context.scene

@@ -286,6 +286,8 @@ def write_gltf(data: dict, path: str | Path) -> Path:
     piece_nodes = []
     for p, times in zip(data["pieces"], piece_times(data)):
         t = p["track"]
+        if not p["mesh"]:
+            continue  # a piece of cavity air: nothing to show
         com = gltf_translation(t["com"])[0]
         mesh = g.mesh(f"piece_{t['piece']:04d}", [(m, pos, nrm, idx) for m, pos, nrm, idx in p["mesh"]], looks)
         n = g.node(name=f"piece_{t['piece']:04d}", mesh=mesh, translation=com.astype(float).tolist(),
@@ -359,6 +361,8 @@ def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
     UsdGeom.Xform.Define(stage, "/deepweather/pieces")
     for p, times in zip(data["pieces"], piece_times(data)):
         t = p["track"]
+        if not p["mesh"]:
+            continue
         xf = UsdGeom.Xform.Define(stage, f"/deepweather/pieces/piece_{t['piece']:04d}")
         mesh(str(xf.GetPath()), p["mesh"])
         top, oop = xf.AddTranslateOp(), xf.AddOrientOp()

@@ -20,8 +20,9 @@
 //! place, with its voxels' mass (ρ·h³ each, centre of mass, inertia tensor of the cubes) and the
 //! convex hull of its voxels as collider. A piece first leaves its socket along the outward
 //! normal (−z) at `eject_speed_m_s`, as a kinematic body, through the cells the falling stage
-//! found clear, until it is in front of the wall around it; then it is released as a dynamic
-//! body (keeping that outward speed) and falls freely. Sleeping bodies are at rest; a piece
+//! found clear, until it is in front of the wall along its way down; then it is released as a
+//! dynamic body (keeping that outward speed) and falls freely. `space` voxels (cavity air) have
+//! no mass or shape; a piece of nothing else vanishes. Sleeping bodies are at rest; a piece
 //! still moving `settle_s` after its release is put to rest. Keys (time, position of the
 //! centre of mass, rotation) are recorded at `key_rate_hz` while a piece moves.
 
@@ -78,6 +79,8 @@ enum Phase {
 }
 
 struct Body {
+    /// Its track in `FallWorld::tracks`.
+    track: usize,
     handle: RigidBodyHandle,
     collider: ColliderHandle,
     phase: Phase,
@@ -264,8 +267,8 @@ impl FallWorld {
         let t = self.time_s;
         let key_dt = 1.0 / self.params.key_rate_hz;
         let settle = self.params.settle_s;
-        for (i, b) in self.bodies.iter_mut().enumerate() {
-            let track = &mut self.tracks[i];
+        for b in self.bodies.iter_mut() {
+            let track = &mut self.tracks[b.track];
             let rb = &mut self.world.bodies[b.handle];
             if let Phase::Ejecting(z_end) = b.phase {
                 if rb.translation().z <= z_end {
@@ -389,7 +392,32 @@ impl FallWorld {
     fn insert_piece(&mut self, state: &State, index: usize) {
         let (l, v) = (&state.lattice, &state.voxels);
         let piece = &state.pieces.fallen[index];
-        let ids = &piece.voxels;
+        // `space` voxels are air (a cavity's volume): no mass, no shape. A piece of nothing
+        // else vanishes where it fell.
+        let ids: Vec<u32> = piece
+            .voxels
+            .iter()
+            .copied()
+            .filter(|&i| v.material[i as usize] != MaterialId::Space as u8)
+            .collect();
+        if ids.is_empty() {
+            let t = self.time_s;
+            let x = v.pos[piece.voxels[0] as usize];
+            self.tracks.push(FallTrack {
+                piece: piece.id,
+                start_s: t,
+                release_s: Some(t),
+                landed_s: Some(t),
+                rest_s: Some(t),
+                com: x,
+                times: vec![t as f32],
+                translations: vec![x],
+                rotations: vec![[0.0, 0.0, 0.0, 1.0]],
+                ..Default::default()
+            });
+            return;
+        }
+        let ids = &ids;
         let h = l.h;
         // Mass, centre of mass and inertia tensor of the voxels (cubes of edge h).
         let mut mass = 0.0f64;
@@ -482,9 +510,10 @@ impl FallWorld {
             .mass_properties(mp)
             .friction(self.params.friction as f32)
             .restitution(self.params.restitution as f32);
-        // How far out it must go: in front of the wall around its footprint (±1 column).
+        // How far out it must go: in front of the wall along its way down (the columns of its
+        // footprint ±1, from its top down to the bottom of the patch).
         let mut kz_front = u32::MAX;
-        for iy in lo[1].saturating_sub(1)..(hi[1] + 2).min(l.ny) {
+        for iy in 0..(hi[1] + 2).min(l.ny) {
             for ix in lo[0].saturating_sub(1)..(hi[0] + 2).min(l.nx) {
                 kz_front =
                     kz_front.min(self.front.get(ix + l.nx * iy).copied().unwrap_or(u32::MAX));
@@ -537,6 +566,7 @@ impl FallWorld {
         push_key(&mut track, t, &self.world.bodies[handle]);
         self.tracks.push(track);
         self.bodies.push(Body {
+            track: self.tracks.len() - 1,
             handle,
             collider,
             phase,
