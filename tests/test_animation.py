@@ -100,7 +100,7 @@ def test_pieces_end_at_rest_on_the_ground(animated_run):
     for p in solid:
         # it lands (on the ground or on the pieces already there) and comes to rest
         assert p["landed_s"] is not None and p["rest_s"] is not None, p
-        assert p["rest_s"] > p["landed_s"] > p["release_s"] >= p["animation_s"]
+        assert p["rest_s"] > p["landed_s"] > p["release_s"] >= p["animation_s"], p
         # its centre of mass rests on the ground (ground_y_m = -0.3), within a few pieces of it
         y = p["rest_position_m"][1]
         assert -0.3 < y < -0.3 + 0.1, p

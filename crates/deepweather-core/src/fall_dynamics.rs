@@ -55,7 +55,7 @@ pub struct FallTrack {
     pub release_s: Option<f64>,
     /// Height of its lowest point above the ground at release, m.
     pub release_height_m: f64,
-    /// First contact with the ground or another piece (the end of its free fall).
+    /// First contact with the ground or with a piece that has landed (the end of its free fall).
     pub landed_s: Option<f64>,
     /// When it last came to rest.
     pub rest_s: Option<f64>,
@@ -267,6 +267,13 @@ impl FallWorld {
         let t = self.time_s;
         let key_dt = 1.0 / self.params.key_rate_hz;
         let settle = self.params.settle_s;
+        let mut grounded: std::collections::HashSet<ColliderHandle> = self
+            .bodies
+            .iter()
+            .filter(|b| self.tracks[b.track].landed_s.is_some())
+            .map(|b| b.collider)
+            .collect();
+        grounded.insert(self.ground);
         for b in self.bodies.iter_mut() {
             let track = &mut self.tracks[b.track];
             let rb = &mut self.world.bodies[b.handle];
@@ -301,7 +308,7 @@ impl FallWorld {
                 track.rest_s = Some(t);
             }
             if track.landed_s.is_none() && b.phase == Phase::Falling {
-                // First contact with the ground or with another piece (not the wall).
+                // First contact with the ground, or with a piece that has landed.
                 let landed = self
                     .world
                     .narrow_phase
@@ -312,9 +319,7 @@ impl FallWorld {
                         } else {
                             c.collider1
                         };
-                        c.has_any_active_contact()
-                            && (other == self.ground
-                                || self.world.colliders[other].parent() != Some(self.wall_body))
+                        c.has_any_active_contact() && grounded.contains(&other)
                     });
                 if landed {
                     track.landed_s = Some(t);
