@@ -230,3 +230,27 @@ fn rigid_bricks_are_deterministic_on_one_and_two_threads() {
     }
     assert_eq!(a.digest(), b.digest());
 }
+
+/// The rigid set is rebuilt from the voxels after a checkpoint: resuming gives the digest of the
+/// uninterrupted run.
+#[test]
+fn rigid_bricks_resume_bit_identical() {
+    let text = brick_scene("true", UNBREAKABLE);
+    let scene = Scene::from_toml_str(&text, &[]).unwrap();
+    let mut full = Simulation::new(scene.clone(), 2).unwrap();
+    let mut part = Simulation::new(scene.clone(), 2).unwrap();
+    swell_behind(&mut full, 0.16, 0.19, 1.3);
+    swell_behind(&mut part, 0.16, 0.19, 1.3);
+    for _ in 0..16 {
+        full.step();
+    }
+    for _ in 0..6 {
+        part.step();
+    }
+    let bytes = part.checkpoint_bytes();
+    let mut resumed = Simulation::from_checkpoint(scene, &bytes, "mem", 1).unwrap();
+    for _ in 6..16 {
+        resumed.step();
+    }
+    assert_eq!(resumed.digest(), full.digest());
+}
