@@ -19,8 +19,8 @@
 //! column: all a piece in front of the wall can touch) and each piece becomes a body at its
 //! place, with its voxels' mass (ρ·h³ each, centre of mass, inertia tensor of the cubes) and the
 //! convex hull of its voxels as collider. A piece first leaves its socket along the outward
-//! normal (−z) at `eject_speed_m_s`, as a kinematic body, through the cells the falling stage
-//! found clear, until it is in front of the wall along its way down; then it is released as a
+//! normal (−z) at `eject_speed_m_s`, as a kinematic body that touches nothing, through the
+//! cells the falling stage found clear, until it is in front of the wall along its way down; then it is released as a
 //! dynamic body (keeping that outward speed) and falls freely. `space` voxels (cavity air) have
 //! no mass or shape; a piece of nothing else vanishes. Sleeping bodies are at rest; a piece
 //! still moving `settle_s` after its release is put to rest. Keys (time, position of the
@@ -285,8 +285,9 @@ impl FallWorld {
                     b.phase = Phase::Falling;
                     b.moving_since = t;
                     track.release_s = Some(t);
-                    track.release_height_m =
-                        lowest_point(&self.world.colliders[b.collider]) - self.params.ground_y_m;
+                    let c = &mut self.world.colliders[b.collider];
+                    c.set_collision_groups(InteractionGroups::all());
+                    track.release_height_m = lowest_point(c) - self.params.ground_y_m;
                 }
             }
             let rb = &mut self.world.bodies[b.handle];
@@ -532,13 +533,16 @@ impl FallWorld {
         let out = zmax - (z_front - 0.5 * h);
         let v_out = Vector::new(0.0, 0.0, -(self.params.eject_speed_m_s as f32));
         let origin = Vector::new(com[0] as f32, com[1] as f32, com[2] as f32);
-        let (builder, phase) = if out > 0.0 {
+        // While it leaves its socket it touches nothing (a kinematic body would crush the
+        // debris in its way with infinite mass).
+        let (builder, phase, collider) = if out > 0.0 {
             (
                 RigidBodyBuilder::kinematic_velocity_based(),
                 Phase::Ejecting((com[2] - out) as f32),
+                collider.collision_groups(InteractionGroups::none()),
             )
         } else {
-            (RigidBodyBuilder::dynamic(), Phase::Falling)
+            (RigidBodyBuilder::dynamic(), Phase::Falling, collider)
         };
         let handle = self.world.bodies.insert(
             builder
