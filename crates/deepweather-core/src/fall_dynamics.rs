@@ -254,9 +254,20 @@ impl FallWorld {
     pub fn finish(&mut self) {
         self.finished = true;
         let (_, dt) = self.substeps();
-        let end = self.time_s + self.params.settle_s + self.params.seconds_per_step;
+        // Each wake-up restarts a piece's `settle_s`; chains of wake-ups end here at the latest,
+        // and whatever still moves is then held where it is.
+        let end = self.time_s + 10.0 * self.params.settle_s + self.params.seconds_per_step;
         while self.moving() && self.time_s < end {
             self.substep(dt);
+        }
+        let t = self.time_s;
+        for b in self.bodies.iter_mut().filter(|b| !b.sleeping) {
+            let rb = &mut self.world.bodies[b.handle];
+            rb.sleep();
+            let track = &mut self.tracks[b.track];
+            push_key(track, t, rb);
+            track.rest_s = Some(t);
+            b.sleeping = true;
         }
     }
 
@@ -594,6 +605,12 @@ fn lowest_point(c: &Collider) -> f64 {
 fn push_key(track: &mut FallTrack, t: f64, rb: &RigidBody) {
     let p = rb.translation();
     let q = rb.rotation();
+    if track.times.last() == Some(&(t as f32)) {
+        // One key per time: the latest pose wins.
+        track.times.pop();
+        track.translations.pop();
+        track.rotations.pop();
+    }
     track.times.push(t as f32);
     track.translations.push([p.x, p.y, p.z]);
     track.rotations.push([q.x, q.y, q.z, q.w]);
