@@ -14,8 +14,9 @@ snapshot interval early; nothing is ever shown twice or missing.
 glTF: wall frames are nodes switched with STEP scale keys (0 = hidden, 1 = shown), pieces are
 nodes with LINEAR translation/rotation keys (and a STEP scale key for when they appear), all in
 one animation ``run``; Y-up, metres, exterior face +Z (patch z ↦ −z). USD: the same prims,
-``visibility`` time samples for the wall frames, ``xformOp:translate``/``xformOp:orient`` time
-samples for the pieces, ``timeCodesPerSecond`` = the key rate, up axis Y, metres.
+``visibility`` time samples (and a 0/1 ``xformOp:scale`` for importers that ignore animated
+visibility) for the wall frames, ``xformOp:translate``/``xformOp:orient`` time samples for the
+pieces, 24 time codes per second (Blender's default frame rate), up axis Y, metres.
 """
 
 from __future__ import annotations
@@ -313,7 +314,7 @@ def have_usd() -> bool:
     return True
 
 
-def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
+def write_usd(data: dict, path: str | Path, fps: float = 24.0) -> Path:
     """``animation.usdc``: the same prims with USD time samples (module doc)."""
     from pxr import Gf, Tf, Usd, UsdGeom, Vt
 
@@ -345,19 +346,30 @@ def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
             rgb = looks.get(mat, ([0.7, 0.7, 0.7], 0, 0))[0]
             m.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, rgb))]))
 
-    def visibility(prim, on: float, off: float | None):
+    def visibility(prim, on: float, off: float | None, scale: bool = True):
+        """``visibility`` time samples, and (for importers that ignore animated visibility, such as
+        Blender's) a scale that jumps between 0 and 1 at the same times."""
         vis = UsdGeom.Imageable(prim).CreateVisibilityAttr()
+        eps = 1e-3
+        keys = []
         if on > 0:
             vis.Set(UsdGeom.Tokens.invisible, 0.0)
+            keys += [(0.0, 0.0), (on * fps - eps, 0.0)]
         vis.Set(UsdGeom.Tokens.inherited, on * fps)
+        keys.append((on * fps, 1.0))
         if off is not None and off > on:
             vis.Set(UsdGeom.Tokens.invisible, off * fps)
+            keys += [(off * fps - eps, 1.0), (off * fps, 0.0)]
+        if scale:
+            op = UsdGeom.Xformable(prim).AddScaleOp()
+            for tc, v in keys:
+                op.Set(Gf.Vec3f(v, v, v), tc)
 
     UsdGeom.Xform.Define(stage, "/deepweather/wall")
     for i, (step, prims) in enumerate(data["frames"]):
         xf = UsdGeom.Xform.Define(stage, f"/deepweather/wall/frame_{step:06d}")
         mesh(str(xf.GetPath()), prims)
-        visibility(xf, *tl.frame_span(i))
+        visibility(xf.GetPrim(), *tl.frame_span(i))
     UsdGeom.Xform.Define(stage, "/deepweather/pieces")
     for p, times in zip(data["pieces"], piece_times(data)):
         t = p["track"]
@@ -371,7 +383,7 @@ def write_usd(data: dict, path: str | Path, fps: float = 60.0) -> Path:
             top.Set(Gf.Vec3d(*map(float, tr[k])), tk * fps)
             x, y, z, w = map(float, rot[k])
             oop.Set(Gf.Quatf(w, x, y, z), tk * fps)
-        visibility(xf, times["shown_from_s"], None)
+        visibility(xf.GetPrim(), times["shown_from_s"], None)
     stage.SetStartTimeCode(0.0)
     stage.SetEndTimeCode(end * fps)
     stage.GetRootLayer().Save()
