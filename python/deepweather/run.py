@@ -13,6 +13,8 @@ Layout of ``DIR``:
   interrupt and at the end; never of a state in which a non-finite value was caught);
 - ``fallen/piece_NNNN.glb`` — each fallen piece where it fell from, written in the step it fell;
 - ``summary.json`` — totals and timings of the run, and each fallen piece's step, time and file.
+- ``animation.glb``, ``animation.usdc`` — with ``simulation.animate_falls``: the run as one
+  animation, wall snapshots and falling pieces (``animation.py``).
 
 Every file appears complete or not at all: it is written aside and renamed into place.
 
@@ -321,6 +323,7 @@ def _drive(
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
+    animation = _write_animation(sim, scene, out, frames, outputs)
     wall = time.perf_counter() - t_start
     final = sim.stats()
     summary = {
@@ -356,6 +359,9 @@ def _drive(
             }
             for p in sim._core.fallen_pieces()
         ],
+        "rigid_s": sim._core.rigid_stage_seconds()[1],
+        "fall_dynamics_s": sim._core.fall_dynamics_s,
+        "animation": animation,
         "digest": sim.digest(),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
     }
@@ -371,6 +377,38 @@ def _stopped(e: NumericalError, out: Path, saved: int | None, ckpt_every: int) -
     else:
         kept = f"the last good checkpoint (step {saved}) is kept in {out / CHECKPOINT} (`deepweather resume {out}` would repeat the failure)"
     return NumericalError(f"{message}. The run stopped; {kept}: change one of these parameters and run again with --overwrite", stage, step, voxel)
+
+
+def _write_animation(sim: Simulation, scene: Scene, out: Path, frames: list[str], outputs: SnapshotOutputs) -> dict | None:
+    """With ``simulation.animate_falls``: ``animation.glb`` and ``animation.usdc`` (usd-core),
+    and what summary.json records of them."""
+    import re
+
+    from deepweather import animation as anim
+
+    if not anim.animate_falls(scene):
+        return None
+    voxel_frames = sorted({int(m.group(1)): out / f for f in frames if (m := re.fullmatch(r"frames/(\d{6})\.glb", f))}.items())
+    data = anim.collect(sim, voxel_frames)
+    written = []
+    if _atomic(out / "animation.glb", lambda p: anim.write_gltf(data, p)):
+        written.append("animation.glb")
+    if anim.have_usd():
+        if _atomic(out / "animation.usdc", lambda p: anim.write_usd(data, p)):
+            written.append("animation.usdc")
+    else:
+        outputs.skipped["animation.usdc"] = "needs usd-core: pip install 'deepweather[animation]'"
+    tl = data["timeline"]
+    pieces = anim.piece_times(data)
+    ends = [p["rest_s"] or 0.0 for p in pieces] + [tl.at(tl.steps[-1]) if tl.steps else 0.0]
+    return {
+        "files": written,
+        "seconds_per_step": tl.sps,
+        "lead_in_s": tl.lead_in_s,
+        "duration_s": max(ends),
+        "snapshot_steps": tl.steps,
+        "pieces": pieces,
+    }
 
 
 def _checkpoint_every(scene: Scene) -> int:

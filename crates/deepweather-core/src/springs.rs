@@ -422,6 +422,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         lattice,
         voxels,
         solver,
+        rigid,
         ..
     } = state;
     solver.sync(voxels);
@@ -482,6 +483,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             break;
         }
         sweeps += 1;
+        // Rigid bricks (crate::rigid) leave the per-voxel update and are relaxed whole below.
+        let rigid_bricks = rigid.take_active(ctx, lattice, voxels, &mut active);
         for b in buckets.iter_mut() {
             b.clear();
         }
@@ -519,10 +522,24 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 }
             }
         }
+        rigid.relax(
+            ctx,
+            &rigid_bricks,
+            lattice,
+            voxels,
+            solver,
+            &pairs,
+            tol,
+            &mut touched,
+            &mut moved,
+        );
         if sweeps % DILATE_EVERY == 0 || moved.len() < 4096 {
             let epoch = solver.next_epoch();
             active = activate_all(lattice, voxels, &stride, &mut solver.stamp, epoch, &moved);
         } else {
+            // The rigid step may add voxels that also moved on their own.
+            moved.sort_unstable();
+            moved.dedup();
             active = moved;
         }
     }
