@@ -37,9 +37,9 @@
 
 use rayon::prelude::*;
 
-use crate::lattice::{rest_factor, Lattice, NEIGHBOURS};
+use crate::lattice::{Lattice, NEIGHBOURS};
 use crate::sim::StepContext;
-use crate::springs::{contact, strides, PairTable, SolverState};
+use crate::springs::{contact, spring_force, strides, PairTable, SolverState};
 use crate::voxel::{VoxelSet, FIXED};
 
 /// Voxels per chunk of the fixed-order parallel sums.
@@ -411,21 +411,12 @@ fn step_pose(
                 if voxels.piece[w] == piece {
                     continue;
                 }
-                let intact =
-                    voxels.springs[vi] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
-                let (kk, _) = pairs.pair(voxels, vi, w);
-                let y = voxels.pos[w];
-                let d = [y[0] - x[0], y[1] - x[1], y[2] - x[2]];
-                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                let rest = rest_factor(k) * h * 0.5 * (rs[vi] + rs[w]);
-                // A broken spring still carries compression (contact), as in `springs`.
-                if !intact && len >= rest {
+                let Some((fk, kk)) = spring_force(voxels, pairs, rs, h, vi, w, k) else {
                     continue;
-                }
-                let s = kk * (len - rest) / len;
-                f[0] += s * d[0];
-                f[1] += s * d[1];
-                f[2] += s * d[2];
+                };
+                f[0] += fk[0];
+                f[1] += fk[1];
+                f[2] += fk[2];
                 ksum += kk;
             }
             let k = ksum as f64;

@@ -313,18 +313,7 @@ impl Simulation {
         let state = &mut self.state;
         let times = &mut self.times;
         self.pool.install(|| {
-            let stages: [fn(&mut State, &StepContext); 9] = [
-                water::run,
-                reactions::run,
-                expansion::run,
-                springs::run,
-                breakage::run,
-                cracks::run,
-                connectivity::run,
-                growth::run,
-                falling::run,
-            ];
-            for (i, stage) in stages.iter().enumerate() {
+            for (i, stage) in STAGE_FNS.iter().enumerate() {
                 let mark = numerics::Mark::of(state);
                 let t0 = Instant::now();
                 stage(state, &ctx);

@@ -366,6 +366,33 @@ fn activate_all(
     all
 }
 
+/// The force on voxel `v` (at its position) from its neighbour `w` in direction `k`, and the
+/// spring constant: paper Eq. 2 with the transmission factor of Eq. 3 folded into k. A broken
+/// spring still carries compression (cracked material in contact); `None` when it carries
+/// nothing.
+#[inline(always)]
+pub fn spring_force(
+    voxels: &VoxelSet,
+    pairs: &PairTable,
+    rest_scale: &[f32],
+    h: f32,
+    v: usize,
+    w: usize,
+    k: usize,
+) -> Option<([f32; 3], f32)> {
+    let intact = voxels.springs[v] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
+    let (kk, _) = pairs.pair(voxels, v, w);
+    let (x, y) = (voxels.pos[v], voxels.pos[w]);
+    let d = [y[0] - x[0], y[1] - x[1], y[2] - x[2]];
+    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
+    if !intact && len >= rest {
+        return None;
+    }
+    let s = kk * (len - rest) / len;
+    Some(([s * d[0], s * d[1], s * d[2]], kk))
+}
+
 /// One relaxation update of voxel `v`: its new position and the update's length.
 #[inline]
 #[allow(clippy::too_many_arguments)]
@@ -389,21 +416,12 @@ fn relax(
         let Some(w) = contact(lattice, voxels, stride, cell, at, k) else {
             continue;
         };
-        let intact = voxels.springs[v] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
-        let (kk, _) = pairs.pair(voxels, v, w);
-        let y = voxels.pos[w];
-        let d = [y[0] - x[0], y[1] - x[1], y[2] - x[2]];
-        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
-        // A broken spring still carries compression: cracked material in contact.
-        if !intact && len >= rest {
+        let Some((fk, kk)) = spring_force(voxels, pairs, rest_scale, h, v, w, k) else {
             continue;
-        }
-        // Paper Eq. 2 with the transmission factor of Eq. 3 folded into kk.
-        let s = kk * (len - rest) / len;
-        f[0] += s * d[0];
-        f[1] += s * d[1];
-        f[2] += s * d[2];
+        };
+        f[0] += fk[0];
+        f[1] += fk[1];
+        f[2] += fk[2];
         ksum += kk;
         evals += 1;
     }
