@@ -614,7 +614,8 @@ impl Simulation {
             + 4 * (sv.rest_scale.capacity()
                 + sv.stamp.capacity()
                 + sv.touch.capacity()
-                + sv.anchor.capacity());
+                + sv.anchor.capacity()
+                + sv.key.capacity());
         bytes as f64 / self.state.voxels.len().max(1) as f64
     }
 }

@@ -16,23 +16,21 @@
 //!
 //! The parity 8-colouring (ix%2, iy%2, kz%2) makes the 18-neighbour update conflict-free:
 //! voxels of one colour are updated in parallel (gather only, fixed order), colours in turn.
-//! Only *active* voxels are updated: those seeded by the other stages (growth changed,
-//! springs broke, voxels created) and their neighbours, and those whose last update exceeded
-//! `mechanics.tolerance_m` (the force threshold of paper §4.2). Unconverged voxels carry over
-//! to the next step (warm start), so the cost follows the active region, not the wall.
+//! Only *active* blocks of 8³ cells ([`crate::blocks`]) are swept: those holding voxels seeded
+//! by the other stages (growth changed, springs broke, voxels created) and voxels whose last
+//! update exceeded `mechanics.tolerance_m` (the force threshold of paper §4.2), with the
+//! blocks within a spring's reach of them. Unconverged voxels carry over to the next step
+//! (warm start), so the cost follows the active region, not the wall.
 
 use rayon::prelude::*;
 
-use crate::lattice::{rest_factor, Lattice, NEIGHBOURS, OFFSETS};
+use crate::blocks::{BlockGrid, BLOCK};
+use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 use crate::state::State;
 use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
-
-/// The active set grows by the neighbours of the moved voxels every this many sweeps; in
-/// between, only the voxels that moved are updated again.
-const DILATE_EVERY: u32 = 2;
 
 /// Most non-finite reports kept (the count goes on).
 const MAX_REPORTS: usize = 16;
@@ -167,6 +165,12 @@ pub struct SolverState {
     /// Springs and contacts whose force the solver evaluated in the last step.
     #[serde(skip)]
     pub last_spring_evals: u64,
+    /// Per-voxel key of the relaxation kernel (material, flags, piece), rebuilt each step.
+    #[serde(skip)]
+    pub key: Vec<u32>,
+    /// The block grid of the active region (and its marks).
+    #[serde(skip)]
+    pub blocks: Option<BlockGrid>,
 }
 
 impl SolverState {
@@ -277,13 +281,6 @@ pub fn contact(
     (w != crate::lattice::EMPTY && voxels.flags[w as usize] & FALLEN == 0).then_some(w as usize)
 }
 
-/// Parity colour of a voxel's home cell.
-#[inline]
-fn colour(lattice: &Lattice, cell: u32) -> usize {
-    let (ix, iy, kz) = lattice.coords(cell as usize);
-    (ix & 1) | ((iy & 1) << 1) | ((kz & 1) << 2)
-}
-
 /// Strain (|d| − L)/L of the spring between `v` and `w` in direction `k`.
 #[inline]
 pub fn strain(voxels: &VoxelSet, rest_scale: &[f32], h: f32, v: usize, w: usize, k: usize) -> f32 {
@@ -292,78 +289,6 @@ pub fn strain(voxels: &VoxelSet, rest_scale: &[f32], h: f32, v: usize, w: usize,
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
     (len - rest) / rest
-}
-
-/// Adds `v` and its spring partners (movable ones) to `out`, once per epoch.
-fn activate(
-    lattice: &Lattice,
-    voxels: &VoxelSet,
-    stride: &[isize; NEIGHBOURS],
-    stamp: &mut [u32],
-    epoch: u32,
-    v: usize,
-    out: &mut Vec<u32>,
-) {
-    if v < voxels.len() && movable(voxels, v) && stamp[v] != epoch {
-        stamp[v] = epoch;
-        out.push(v as u32);
-    }
-    let cell = voxels.cell[v] as usize;
-    let at = lattice.coords(cell);
-    for k in 0..NEIGHBOURS {
-        if let Some(w) = contact(lattice, voxels, stride, cell, at, k) {
-            if movable(voxels, w) && stamp[w] != epoch {
-                stamp[w] = epoch;
-                out.push(w as u32);
-            }
-        }
-    }
-}
-
-/// The movable voxels among `seeds` and their contacts, once each, ascending: [`activate`]
-/// in parallel. Marks are claimed with an atomic swap on the stamps, so each voxel is taken by
-/// exactly one worker; the sort makes the result independent of which one.
-fn activate_all(
-    lattice: &Lattice,
-    voxels: &VoxelSet,
-    stride: &[isize; NEIGHBOURS],
-    stamp: &mut [u32],
-    epoch: u32,
-    seeds: &[u32],
-) -> Vec<u32> {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    // SAFETY: AtomicU32 has the size and alignment of u32, and `stamp` is borrowed mutably
-    // for the whole call, so no other access aliases it.
-    let marks: &[AtomicU32] = unsafe { &*(stamp as *mut [u32] as *const [AtomicU32]) };
-    let claim = |w: usize, out: &mut Vec<u32>| {
-        if movable(voxels, w) && marks[w].swap(epoch, Ordering::Relaxed) != epoch {
-            out.push(w as u32);
-        }
-    };
-    let parts: Vec<Vec<u32>> = seeds
-        .par_chunks(1024)
-        .map(|chunk| {
-            let mut out = Vec::with_capacity(chunk.len() * 4);
-            for &v in chunk {
-                let v = v as usize;
-                claim(v, &mut out);
-                let cell = voxels.cell[v] as usize;
-                let at = lattice.coords(cell);
-                for k in 0..NEIGHBOURS {
-                    if let Some(w) = contact(lattice, voxels, stride, cell, at, k) {
-                        claim(w, &mut out);
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    let mut all = Vec::with_capacity(parts.iter().map(Vec::len).sum());
-    for p in parts {
-        all.extend_from_slice(&p);
-    }
-    all.par_sort_unstable();
-    all
 }
 
 /// The force on voxel `v` (at its position) from its neighbour `w` in direction `k`, and the
@@ -382,58 +307,317 @@ pub fn spring_force(
 ) -> Option<([f32; 3], f32)> {
     let intact = voxels.springs[v] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
     let (kk, _) = pairs.pair(voxels, v, w);
-    let (x, y) = (voxels.pos[v], voxels.pos[w]);
+    let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
+    pair_force(voxels.pos[v], voxels.pos[w], rest, kk, intact).map(|f| (f, kk))
+}
+
+/// The force on an end at `x` from the other end at `y` of a spring of constant `kk` and
+/// rest length `rest` (Eq. 2); a broken spring (`intact` false) only pushes.
+#[inline(always)]
+pub fn pair_force(x: [f32; 3], y: [f32; 3], rest: f32, kk: f32, intact: bool) -> Option<[f32; 3]> {
     let d = [y[0] - x[0], y[1] - x[1], y[2] - x[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
     if !intact && len >= rest {
         return None;
     }
     let s = kk * (len - rest) / len;
-    Some(([s * d[0], s * d[1], s * d[2]], kk))
+    Some([s * d[0], s * d[1], s * d[2]])
 }
 
-/// One relaxation update of voxel `v`: its new position and the update's length.
-#[inline]
-#[allow(clippy::too_many_arguments)]
-fn relax(
-    lattice: &Lattice,
+/// Bits of the solver's per-voxel key ([`build_keys`]): the mechanical material
+/// ([`mech_material`]), frost damage, whether the voxel is out of the wall or held still,
+/// whether it is relaxed with a rigid brick, and the brick (piece) id in the high bits. Two
+/// ends share k_same when their keys agree on material and piece.
+const KEY_MAT: u32 = 0xF;
+const KEY_FROST: u32 = 1 << 4;
+const KEY_GONE: u32 = 1 << 5;
+const KEY_STILL: u32 = 1 << 6;
+const KEY_RIGID: u32 = 1 << 7;
+const KEY_PIECE_SHIFT: u32 = 8;
+const KEY_PIECE_MAX: u32 = u32::MAX >> KEY_PIECE_SHIFT;
+const KEY_SAME: u32 = KEY_MAT | (KEY_PIECE_MAX << KEY_PIECE_SHIFT);
+
+/// Spring constants by the low five key bits of the two ends (material and frost damage),
+/// from the [`PairTable`]: the same products, so the solver sees the same k bit for bit.
+#[derive(Clone, Debug)]
+struct Stiffness {
+    same: [f32; 32],
+    iface: [[f32; 32]; 32],
+}
+
+impl Stiffness {
+    fn new(p: &PairTable) -> Stiffness {
+        let mut s = Stiffness {
+            same: [0.0; 32],
+            iface: [[0.0; 32]; 32],
+        };
+        for a in 0..32usize {
+            let (ma, fa) = (a & KEY_MAT as usize, a & KEY_FROST as usize != 0);
+            if ma >= MATERIAL_COUNT {
+                continue;
+            }
+            s.same[a] = if fa {
+                p.k_same[ma] * p.damage
+            } else {
+                p.k_same[ma]
+            };
+            for b in 0..32usize {
+                let (mb, fb) = (b & KEY_MAT as usize, b & KEY_FROST as usize != 0);
+                if mb >= MATERIAL_COUNT {
+                    continue;
+                }
+                let k = p.k_iface[ma][mb];
+                s.iface[a][b] = if fa || fb { k * p.damage } else { k };
+            }
+        }
+        s
+    }
+}
+
+/// Rebuilds the per-voxel keys (in parallel); `rigid` says which voxels a rigid brick carries.
+/// Returns whether some piece id is too large for the key, in which case piece equality is
+/// checked on the piece array itself.
+fn build_keys(
     voxels: &VoxelSet,
-    pairs: &PairTable,
-    rest_scale: &[f32],
-    stride: &[isize; NEIGHBOURS],
-    h: f32,
+    is_rigid: impl Fn(usize) -> bool + Sync,
+    key: &mut Vec<u32>,
+) -> bool {
+    key.resize(voxels.len(), 0);
+    key.par_chunks_mut(4096)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let mut wide = false;
+            for (j, kv) in chunk.iter_mut().enumerate() {
+                let v = c * 4096 + j;
+                let f = voxels.flags[v];
+                let p = voxels.piece[v];
+                wide |= p > KEY_PIECE_MAX;
+                *kv = mech_material(voxels, v) as u32
+                    | if f & FROST_DAMAGED != 0 { KEY_FROST } else { 0 }
+                    | if f & FALLEN != 0 { KEY_GONE } else { 0 }
+                    | if f & (FIXED | FALLEN) != 0 {
+                        KEY_STILL
+                    } else {
+                        0
+                    }
+                    | if is_rigid(v) { KEY_RIGID } else { 0 }
+                    | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT;
+            }
+            wide
+        })
+        .reduce(|| false, |a, b| a | b)
+}
+
+/// A raw pointer shared by the workers of one pass over the blocks of one parity colour. Each
+/// voxel is written only by the worker that owns its block, and a block reads only its own
+/// voxels and those of its neighbour blocks, which have other colours and are not swept in
+/// the same pass, so the writes of a pass never alias a read or another write.
+#[derive(Clone, Copy)]
+struct Shared<T>(*mut T);
+// SAFETY: see the type's doc; the pointer is used only inside one colour pass, during which
+// the owning vectors are not otherwise accessed.
+unsafe impl<T> Send for Shared<T> {}
+unsafe impl<T> Sync for Shared<T> {}
+
+/// Bits of the lattice directions that stay inside the lattice, by the position class of a
+/// cell along one axis (bit 0: first cell, bit 1: last cell).
+fn inside_masks(axis: usize) -> [u32; 4] {
+    let mut m = [0u32; 4];
+    for (c, mask) in m.iter_mut().enumerate() {
+        for (k, o) in OFFSETS.iter().enumerate() {
+            let out = (c & 1 != 0 && o[axis] < 0) || (c & 2 != 0 && o[axis] > 0);
+            if !out {
+                *mask |= 1 << k;
+            }
+        }
+    }
+    m
+}
+
+/// What one block's pass over one colour produced.
+#[derive(Default)]
+struct BlockOut {
+    /// Marks for the next sweep (see [`crate::blocks`]).
+    mask: u32,
+    /// Voxels updated for the first time this step, with their start positions.
+    touched: Vec<(u32, [f32; 3])>,
+    /// Voxels of rigid bricks met in the block (relaxed with their brick).
+    rigid: Vec<u32>,
+    /// Voxels whose update was not finite (left where they were).
+    bad: Vec<u32>,
+    /// Voxels that moved by more than the tolerance (kept only in the last sweep).
+    moved: Vec<u32>,
+    updates: u64,
+    evals: u64,
+}
+
+/// The per-voxel relaxation kernel and what it reads.
+struct Kernel<'a> {
+    lattice: &'a Lattice,
+    blocks: &'a BlockGrid,
+    key: &'a [u32],
+    springs: &'a [u32],
+    material: &'a [u8],
+    piece: &'a [u32],
+    rest_scale: &'a [f32],
+    pos: Shared<[f32; 3]>,
+    touch: Shared<u32>,
+    stiff: &'a Stiffness,
+    mass: [f32; MATERIAL_COUNT],
+    stride: [isize; NEIGHBOURS],
+    /// Rest length per direction over the sum of the ends' rest scales: rest_factor·h/2.
+    half_rest: [f32; NEIGHBOURS],
+    inside: [[u32; 4]; 3],
+    wide_pieces: bool,
     g: f32,
-    v: usize,
-) -> ([f32; 3], f32, u32) {
-    let x = voxels.pos[v];
-    let mut f = [0.0f32, -pairs.mass[voxels.material[v] as usize] * g, 0.0];
-    let mut ksum = 0.0f32;
-    let mut evals = 0u32;
-    let cell = voxels.cell[v] as usize;
-    let at = lattice.coords(cell);
-    for k in 0..NEIGHBOURS {
-        let Some(w) = contact(lattice, voxels, stride, cell, at, k) else {
-            continue;
-        };
-        let Some((fk, kk)) = spring_force(voxels, pairs, rest_scale, h, v, w, k) else {
-            continue;
-        };
-        f[0] += fk[0];
-        f[1] += fk[1];
-        f[2] += fk[2];
-        ksum += kk;
-        evals += 1;
+    tol: f32,
+    step_stamp: u32,
+}
+
+impl Kernel<'_> {
+    /// Position of voxel `w`.
+    #[inline(always)]
+    fn pos(&self, w: usize) -> [f32; 3] {
+        // SAFETY: w < voxels.len(); see [`Shared`] for why the read does not race.
+        unsafe { *self.pos.0.add(w) }
     }
-    if ksum <= 0.0 {
-        return (x, 0.0, evals);
+
+    /// Spring constant between ends with keys `kv`, `kw`.
+    #[inline(always)]
+    fn stiffness(&self, kv: u32, kw: u32, v: usize, w: usize) -> f32 {
+        let (a, b) = ((kv & 0x1F) as usize, (kw & 0x1F) as usize);
+        let same =
+            (kv ^ kw) & KEY_SAME == 0 && (!self.wide_pieces || self.piece[v] == self.piece[w]);
+        if same {
+            self.stiff.same[a | b]
+        } else {
+            self.stiff.iface[a][b]
+        }
     }
-    let dx = [f[0] / ksum, f[1] / ksum, f[2] / ksum];
-    let n = (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]).sqrt();
-    ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
+
+    /// One update of voxel `v` at `cell`, whose in-lattice directions are `inside`: the new
+    /// position, the update's length and the forces evaluated (as [`spring_force`]).
+    #[inline(always)]
+    fn relax(&self, v: usize, cell: usize, inside: u32) -> ([f32; 3], f32, u32) {
+        let kv = self.key[v];
+        let x = self.pos(v);
+        let rv = self.rest_scale[v];
+        let sv = self.springs[v];
+        let mut f = [0.0f32, -self.mass[self.material[v] as usize] * self.g, 0.0];
+        let mut ksum = 0.0f32;
+        let mut evals = 0u32;
+        let occ = &self.lattice.occupancy;
+        let mut dirs = inside;
+        while dirs != 0 {
+            let k = dirs.trailing_zeros() as usize;
+            dirs &= dirs - 1;
+            let w = occ[(cell as isize + self.stride[k]) as usize];
+            if w == EMPTY {
+                continue;
+            }
+            let w = w as usize;
+            let kw = self.key[w];
+            if kw & KEY_GONE != 0 {
+                continue;
+            }
+            let intact = (sv >> k) & (self.springs[w] >> (k ^ 1)) & 1 != 0;
+            let rest = self.half_rest[k] * (rv + self.rest_scale[w]);
+            let kk = self.stiffness(kv, kw, v, w);
+            let Some(fk) = pair_force(x, self.pos(w), rest, kk, intact) else {
+                continue;
+            };
+            f[0] += fk[0];
+            f[1] += fk[1];
+            f[2] += fk[2];
+            ksum += kk;
+            evals += 1;
+        }
+        if ksum <= 0.0 {
+            return (x, 0.0, evals);
+        }
+        let dx = [f[0] / ksum, f[1] / ksum, f[2] / ksum];
+        let n = (dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]).sqrt();
+        ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
+    }
+
+    /// Updates, in place, the movable voxels of block `b`: a Gauss–Seidel sweep over the
+    /// block, parity colour by parity colour, each in lattice order.
+    fn sweep_block(&self, b: usize, keep_moved: bool) -> BlockOut {
+        let l = self.lattice;
+        let (bx, by, bz) = self.blocks.coords(b);
+        let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
+        let (x1, y1, z1) = (
+            (x0 + BLOCK).min(l.nx),
+            (y0 + BLOCK).min(l.ny),
+            (z0 + BLOCK).min(l.nk()),
+        );
+        let class = |i: usize, n: usize| (i == 0) as usize | ((i + 1 == n) as usize) << 1;
+        let mut out = BlockOut::default();
+        for colour in 0..8 {
+            for kz in (z0 + ((colour >> 2) & 1)..z1).step_by(2) {
+                let mz = self.inside[2][class(kz, l.nk())];
+                for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
+                    let myz = mz & self.inside[1][class(iy, l.ny)];
+                    let row = l.nx * (iy + l.ny * kz);
+                    for ix in (x0 + (colour & 1)..x1).step_by(2) {
+                        let cell = row + ix;
+                        let v = l.occupancy[cell];
+                        if v == EMPTY {
+                            continue;
+                        }
+                        let v = v as usize;
+                        let kv = self.key[v];
+                        if kv & (KEY_STILL | KEY_RIGID) != 0 {
+                            if kv & KEY_STILL == 0 {
+                                out.rigid.push(v as u32);
+                            }
+                            continue;
+                        }
+                        let inside = myz & self.inside[0][class(ix, l.nx)];
+                        let (p, n, e) = self.relax(v, cell, inside);
+                        out.updates += 1;
+                        out.evals += e as u64;
+                        if !(p[0].is_finite()
+                            && p[1].is_finite()
+                            && p[2].is_finite()
+                            && n.is_finite())
+                        {
+                            out.bad.push(v as u32);
+                            continue;
+                        }
+                        if n <= 0.0 {
+                            continue;
+                        }
+                        // SAFETY: voxel v is in block b and of this colour: only this worker
+                        // touches its position and stamp in this pass (see [`Shared`]).
+                        unsafe {
+                            let t = self.touch.0.add(v);
+                            if *t != self.step_stamp {
+                                *t = self.step_stamp;
+                                out.touched.push((v as u32, self.pos(v)));
+                            }
+                            *self.pos.0.add(v) = p;
+                        }
+                        if n > self.tol {
+                            out.mask |= self.blocks.near_mask((ix, iy, kz));
+                            if keep_moved {
+                                out.moved.push(v as u32);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
 }
 
 /// Runs the springs stage for one step.
+///
+/// Active blocks ([`crate::blocks`]) are swept in eight passes, one per parity colour of the
+/// block coordinates; within a pass, blocks are swept in parallel and in place (no two blocks
+/// of a pass are neighbours, so none reads what another writes), each block in a fixed
+/// order, so the result does not depend on the thread count.
 pub fn run(state: &mut State, ctx: &StepContext) {
     let mp = &ctx.scene.mechanics;
     let State {
@@ -447,6 +631,9 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if solver.pairs.is_none() {
         solver.pairs = Some(PairTable::new(ctx.materials, mp, lattice.h));
     }
+    if !solver.blocks.as_ref().is_some_and(|b| b.fits(lattice)) {
+        solver.blocks = Some(BlockGrid::new(lattice));
+    }
     let stride = strides(lattice);
     let h = lattice.h as f32;
     let g = mp.gravity_m_s2 as f32;
@@ -455,94 +642,103 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
+    let pairs = solver.pairs.as_ref().expect("built above").clone();
+    let stiff = Stiffness::new(&pairs);
 
-    // The first step: every movable voxel is checked once (gravity and any initial growth).
-    let mut active: Vec<u32> = if ctx.step == 0 && solver.residual.is_empty() {
-        (0..voxels.len() as u32)
-            .filter(|&v| movable(voxels, v as usize))
-            .collect()
-    } else {
-        let epoch = solver.next_epoch();
-        let mut a = Vec::with_capacity(solver.residual.len() + 19 * solver.seeds.len());
-        for &v in &solver.residual {
-            let v = v as usize;
-            if movable(voxels, v) && solver.stamp[v] != epoch {
-                solver.stamp[v] = epoch;
-                a.push(v as u32);
-            }
+    rigid.build(ctx, lattice, voxels);
+    let mut key = std::mem::take(&mut solver.key);
+    let wide_pieces = build_keys(voxels, |v| rigid.brick_of(voxels, v).is_some(), &mut key);
+
+    // The first step: every block is swept once (gravity and any initial growth); later,
+    // the blocks of the voxels left unconverged and of those changed by other stages.
+    let mut grid = solver.blocks.take().expect("built above");
+    if ctx.step == 0 && solver.residual.is_empty() {
+        grid.mark_all();
+    }
+    for &v in solver.residual.iter().chain(&solver.seeds) {
+        if let Some(&c) = voxels.cell.get(v as usize) {
+            grid.mark_cell(lattice.coords(c as usize));
         }
-        let seeds = std::mem::take(&mut solver.seeds);
-        for &v in &seeds {
-            activate(
-                lattice,
-                voxels,
-                &stride,
-                &mut solver.stamp,
-                epoch,
-                v as usize,
-                &mut a,
-            );
-        }
-        a.sort_unstable();
-        a
-    };
+    }
     solver.seeds.clear();
+    let mut active = grid.take_active();
 
     let prev = std::mem::take(&mut solver.touched);
     solver.touched_start.clear();
     let mut touched: Vec<u32> = Vec::new();
+    let mut residual: Vec<u32> = Vec::new();
     let mut sweeps = 0;
     let mut updates = 0u64;
     let mut evals = 0u64;
-    let pairs = solver.pairs.as_ref().expect("built above").clone();
-    let mut buckets: [Vec<u32>; 8] = Default::default();
-    for _ in 0..mp.iterations {
+    let mut mass = [0.0f32; MATERIAL_COUNT];
+    for (m, p) in mass.iter_mut().zip(&pairs.mass) {
+        *m = *p;
+    }
+    let mut half_rest = [0.0f32; NEIGHBOURS];
+    for (k, r) in half_rest.iter_mut().enumerate() {
+        *r = rest_factor(k) * h * 0.5;
+    }
+    let inside = [inside_masks(0), inside_masks(1), inside_masks(2)];
+    for sweep in 0..mp.iterations {
         if active.is_empty() {
             break;
         }
         sweeps += 1;
-        // Rigid bricks (crate::rigid) leave the per-voxel update and are relaxed whole below.
-        let rigid_bricks = rigid.take_active(ctx, lattice, voxels, &mut active);
-        for b in buckets.iter_mut() {
-            b.clear();
+        let last = sweep + 1 == mp.iterations;
+        let mut rigid_voxels: Vec<u32> = Vec::new();
+        let mut by_colour: [Vec<u32>; 8] = Default::default();
+        for &b in &active {
+            let (x, y, z) = grid.coords(b as usize);
+            by_colour[(x & 1) | (y & 1) << 1 | (z & 1) << 2].push(b);
         }
-        for &v in &active {
-            buckets[colour(lattice, voxels.cell[v as usize])].push(v);
-        }
-        let mut moved: Vec<u32> = Vec::new();
-        for bucket in &buckets {
-            let rs = &solver.rest_scale;
-            let vx = &*voxels;
-            let results: Vec<([f32; 3], f32, u32)> = bucket
-                .par_iter()
-                .with_min_len(256)
-                .map(|&v| relax(lattice, vx, &pairs, rs, &stride, h, g, v as usize))
-                .collect();
-            updates += bucket.len() as u64;
-            for (&v, &(p, n, e)) in bucket.iter().zip(&results) {
-                let vi = v as usize;
-                evals += e as u64;
-                if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && n.is_finite()) {
-                    solver.report_nonfinite("springs", ctx.step, v);
-                    continue;
-                }
-                if n <= 0.0 {
-                    continue;
-                }
-                if solver.touch[vi] != step_stamp {
-                    solver.touch[vi] = step_stamp;
+        for blocks in &by_colour {
+            let outs: Vec<BlockOut> = {
+                let kern = Kernel {
+                    lattice,
+                    blocks: &grid,
+                    key: &key,
+                    springs: &voxels.springs,
+                    material: &voxels.material,
+                    piece: &voxels.piece,
+                    rest_scale: &solver.rest_scale,
+                    pos: Shared(voxels.pos.as_mut_ptr()),
+                    touch: Shared(solver.touch.as_mut_ptr()),
+                    stiff: &stiff,
+                    mass,
+                    stride,
+                    half_rest,
+                    inside,
+                    wide_pieces,
+                    g,
+                    tol,
+                    step_stamp,
+                };
+                blocks
+                    .par_iter()
+                    .map(|&b| kern.sweep_block(b as usize, last))
+                    .collect()
+            };
+            for (&b, o) in blocks.iter().zip(outs) {
+                grid.mark(b as usize, o.mask);
+                updates += o.updates;
+                evals += o.evals;
+                for (v, p) in o.touched {
                     touched.push(v);
-                    solver.touched_start.push(voxels.pos[vi]);
+                    solver.touched_start.push(p);
                 }
-                voxels.pos[vi] = p;
-                if n > tol {
-                    moved.push(v);
+                for v in o.bad {
+                    solver.report_nonfinite("springs", ctx.step, v);
                 }
+                rigid_voxels.extend_from_slice(&o.rigid);
+                residual.extend_from_slice(&o.moved);
             }
         }
+        // Rigid bricks (crate::rigid) are relaxed whole after the sweep.
+        let bricks = rigid.take_active(ctx, lattice, voxels, &mut rigid_voxels);
+        let mut moved: Vec<u32> = Vec::new();
         rigid.relax(
             ctx,
-            &rigid_bricks,
+            &bricks,
             lattice,
             voxels,
             solver,
@@ -551,20 +747,25 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             &mut touched,
             &mut moved,
         );
-        if sweeps % DILATE_EVERY == 0 || moved.len() < 4096 {
-            let epoch = solver.next_epoch();
-            active = activate_all(lattice, voxels, &stride, &mut solver.stamp, epoch, &moved);
-        } else {
-            // The rigid step may add voxels that also moved on their own.
-            moved.sort_unstable();
-            moved.dedup();
-            active = moved;
+        for &v in &moved {
+            grid.mark_cell(lattice.coords(voxels.cell[v as usize] as usize));
         }
+        if last {
+            residual.extend_from_slice(&moved);
+        }
+        active = grid.take_active();
     }
-    solver.residual = active;
+    if active.is_empty() {
+        residual.clear();
+    }
+    residual.sort_unstable();
+    residual.dedup();
+    solver.residual = residual;
     solver.last_sweeps = sweeps;
     solver.last_updates = updates;
     solver.last_spring_evals = evals;
+    solver.key = key;
+    solver.blocks = Some(grid);
 
     // Velocities: the displacement over the step for updated voxels, zero for the rest.
     let dt = ctx.dt as f32;
@@ -579,7 +780,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
     // Keep `touched` ascending for breakage, with the start positions alongside.
     let mut order: Vec<usize> = (0..touched.len()).collect();
-    order.sort_unstable_by_key(|&i| touched[i]);
+    order.par_sort_unstable_by_key(|&i| touched[i]);
     solver.touched_start = order.iter().map(|&i| solver.touched_start[i]).collect();
     solver.touched = order.iter().map(|&i| touched[i]).collect();
     solver.prev_touched = prev;

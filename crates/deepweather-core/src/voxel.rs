@@ -21,8 +21,8 @@ pub const FROST_DAMAGED: u8 = 16;
 
 /// Bytes of state per voxel: material, flags, piece, cell, position, velocity, saturation,
 /// growth, energy, spring mask; plus the mechanics' per-voxel arrays in
-/// [`crate::springs::SolverState`] (rest-length scale, stamp, touch, anchor).
-pub const BYTES_PER_VOXEL: usize = 1 + 1 + 4 + 4 + 12 + 12 + 4 + 4 + 4 + 4 + 4 * 4;
+/// [`crate::springs::SolverState`] (rest-length scale, stamp, touch, anchor, kernel key).
+pub const BYTES_PER_VOXEL: usize = 1 + 1 + 4 + 4 + 12 + 12 + 4 + 4 + 4 + 4 + 5 * 4;
 
 /// Identifier of a voxel.
 pub type VoxelId = u32;
