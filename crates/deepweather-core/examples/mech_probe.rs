@@ -44,12 +44,13 @@ fn main() {
         let st = sim.stats();
         let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
         println!(
-            "step {step:4} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
+            "step {step:4} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
             sim.times.last[3].as_secs_f64() * 1e3,
             sim.times.last[4].as_secs_f64() * 1e3,
             sim.times.last[5].as_secs_f64() * 1e3,
             sv.last_sweeps,
             sv.last_updates,
+            sv.last_spring_evals,
             sv.residual.len(),
             sv.touched.len(),
             g("springs_broken"),

@@ -419,22 +419,7 @@ struct Shared<T>(*mut T);
 unsafe impl<T> Send for Shared<T> {}
 unsafe impl<T> Sync for Shared<T> {}
 
-/// Bits of the lattice directions that stay inside the lattice, by the position class of a
-/// cell along one axis (bit 0: first cell, bit 1: last cell).
-fn inside_masks(axis: usize) -> [u32; 4] {
-    let mut m = [0u32; 4];
-    for (c, mask) in m.iter_mut().enumerate() {
-        for (k, o) in OFFSETS.iter().enumerate() {
-            let out = (c & 1 != 0 && o[axis] < 0) || (c & 2 != 0 && o[axis] > 0);
-            if !out {
-                *mask |= 1 << k;
-            }
-        }
-    }
-    m
-}
-
-/// What one block's pass over one colour produced.
+/// What one block's sweep produced.
 #[derive(Default)]
 struct BlockOut {
     /// Marks for the next sweep (see [`crate::blocks`]).
@@ -464,11 +449,11 @@ struct Kernel<'a> {
     touch: Shared<u32>,
     stiff: &'a Stiffness,
     mass: [f32; MATERIAL_COUNT],
-    stride: [isize; NEIGHBOURS],
     /// Rest length per direction over the sum of the ends' rest scales: rest_factor·h/2.
     half_rest: [f32; NEIGHBOURS],
-    inside: [[u32; 4]; 3],
     wide_pieces: bool,
+    /// Factor on k at frost-damaged voxels.
+    damage: f32,
     g: f32,
     tol: f32,
     step_stamp: u32,
@@ -495,43 +480,85 @@ impl Kernel<'_> {
         }
     }
 
-    /// One update of voxel `v` at `cell`, whose in-lattice directions are `inside`: the new
-    /// position, the update's length and the forces evaluated (as [`spring_force`]).
+    /// Copies block `b` and a one-cell halo around it into `buf` (cell-indexed, see
+    /// [`Local`]); cells outside the lattice, empty or fallen read as gone.
+    fn fill(&self, b: usize, buf: &mut Local) {
+        let l = self.lattice;
+        let (bx, by, bz) = self.blocks.coords(b);
+        let o = [bx * BLOCK, by * BLOCK, bz * BLOCK];
+        let n = [l.nx, l.ny, l.nk()];
+        for lz in 0..LOCAL {
+            for ly in 0..LOCAL {
+                let li0 = LOCAL * (ly + LOCAL * lz);
+                let (iy, kz) = ((o[1] + ly).wrapping_sub(1), (o[2] + lz).wrapping_sub(1));
+                if iy >= n[1] || kz >= n[2] {
+                    buf.key[li0..li0 + LOCAL].fill(KEY_GONE);
+                    continue;
+                }
+                let row = l.nx * (iy + l.ny * kz);
+                for lx in 0..LOCAL {
+                    let li = li0 + lx;
+                    let ix = (o[0] + lx).wrapping_sub(1);
+                    let v = if ix < n[0] {
+                        l.occupancy[row + ix]
+                    } else {
+                        EMPTY
+                    };
+                    if v == EMPTY {
+                        buf.key[li] = KEY_GONE;
+                        continue;
+                    }
+                    let v = v as usize;
+                    let kv = self.key[v];
+                    buf.key[li] = kv;
+                    buf.id[li] = v as u32;
+                    buf.springs[li] = self.springs[v];
+                    let p = self.pos(v);
+                    buf.px[li] = p[0];
+                    buf.py[li] = p[1];
+                    buf.pz[li] = p[2];
+                    buf.rs[li] = self.rest_scale[v];
+                    buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
+                    buf.kself[li] = self.stiff.same[(kv & KEY_MAT) as usize];
+                }
+            }
+        }
+    }
+
+    /// One update of the voxel at local cell `li` of `buf`: its new position, the update's
+    /// length and the forces evaluated (as [`spring_force`]). The portable kernel; see
+    /// [`Kernel::relax4`] for the one x86-64 runs.
     #[inline(always)]
-    fn relax(&self, v: usize, cell: usize, inside: u32) -> ([f32; 3], f32, u32) {
-        let kv = self.key[v];
-        let x = self.pos(v);
-        let rv = self.rest_scale[v];
-        let sv = self.springs[v];
-        let mut f = [0.0f32, -self.mass[self.material[v] as usize] * self.g, 0.0];
+    fn relax(&self, buf: &Local, li: usize) -> ([f32; 3], f32, u32) {
+        let kv = buf.key[li];
+        let (x0, x1, x2, rv) = (buf.px[li], buf.py[li], buf.pz[li], buf.rs[li]);
+        let v = buf.id[li] as usize;
+        let sv = buf.springs[li];
+        let mut f = [0.0f32, buf.wy[li], 0.0];
         let mut ksum = 0.0f32;
         let mut evals = 0u32;
-        let occ = &self.lattice.occupancy;
-        let mut dirs = inside;
-        while dirs != 0 {
-            let k = dirs.trailing_zeros() as usize;
-            dirs &= dirs - 1;
-            let w = occ[(cell as isize + self.stride[k]) as usize];
-            if w == EMPTY {
-                continue;
-            }
-            let w = w as usize;
-            let kw = self.key[w];
+        for k in 0..NEIGHBOURS {
+            let j = (li as isize + LOCAL_STRIDE[k]) as usize;
+            let kw = buf.key[j];
             if kw & KEY_GONE != 0 {
                 continue;
             }
-            let intact = (sv >> k) & (self.springs[w] >> (k ^ 1)) & 1 != 0;
-            let rest = self.half_rest[k] * (rv + self.rest_scale[w]);
-            let kk = self.stiffness(kv, kw, v, w);
-            let Some(fk) = pair_force(x, self.pos(w), rest, kk, intact) else {
+            let intact = (sv >> k) & (buf.springs[j] >> (k ^ 1)) & 1 != 0;
+            let rest = self.half_rest[k] * (rv + buf.rs[j]);
+            let kk = self.stiffness(kv, kw, v, buf.id[j] as usize);
+            let d = [buf.px[j] - x0, buf.py[j] - x1, buf.pz[j] - x2];
+            let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            if !intact && len >= rest {
                 continue;
-            };
-            f[0] += fk[0];
-            f[1] += fk[1];
-            f[2] += fk[2];
+            }
+            let sc = kk * (len - rest) / len;
+            f[0] += sc * d[0];
+            f[1] += sc * d[1];
+            f[2] += sc * d[2];
             ksum += kk;
             evals += 1;
         }
+        let x = [x0, x1, x2];
         if ksum <= 0.0 {
             return (x, 0.0, evals);
         }
@@ -540,10 +567,160 @@ impl Kernel<'_> {
         ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
     }
 
+    /// [`Kernel::relax`] of the cells `base`, `base + 2`, `base + 4`, `base + 6` of each of
+    /// `R` rows at once (one parity colour, so none sees another), in SSE2 lanes, the rows
+    /// interleaved so that their square roots and divisions overlap: the same operations in
+    /// the same order as [`Kernel::relax`], so the same bits. Returns per row the new
+    /// positions (x, y, z lanes), the update lengths and the forces evaluated per lane.
+    ///
+    /// # Safety
+    /// Every base and its neighbour offsets must lie in `buf` with 8 cells to spare
+    /// ([`Local::new`] pads it).
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
+    unsafe fn relax_rows<const R: usize>(&self, buf: &Local, bases: [usize; R]) -> [Lanes; R] {
+        use std::arch::x86_64::*;
+        // Lanes j, j+2, j+4, j+6 of `p`.
+        #[inline(always)]
+        unsafe fn ld(p: *const f32, j: usize) -> __m128 {
+            let a = _mm_loadu_ps(p.add(j));
+            let b = _mm_loadu_ps(p.add(j + 4));
+            _mm_shuffle_ps::<0b10_00_10_00>(a, b)
+        }
+        #[inline(always)]
+        unsafe fn ldi(p: *const u32, j: usize) -> __m128i {
+            _mm_castps_si128(ld(p as *const f32, j))
+        }
+        let zero = _mm_setzero_si128();
+        let (px, py, pz, rs) = (
+            buf.px.as_ptr(),
+            buf.py.as_ptr(),
+            buf.pz.as_ptr(),
+            buf.rs.as_ptr(),
+        );
+        let (kp, sp) = (buf.key.as_ptr(), buf.springs.as_ptr());
+        let gone = _mm_set1_epi32(KEY_GONE as i32);
+        let same_bits = _mm_set1_epi32(KEY_SAME as i32);
+        let frost = _mm_set1_epi32(KEY_FROST as i32);
+        let one = _mm_set1_ps(1.0);
+        let damage = _mm_set1_ps(self.damage);
+        let mut x0 = [_mm_setzero_ps(); R];
+        let mut x1 = [_mm_setzero_ps(); R];
+        let mut x2 = [_mm_setzero_ps(); R];
+        let mut rv = [_mm_setzero_ps(); R];
+        let mut kv = [zero; R];
+        let mut sv = [zero; R];
+        let mut kself = [_mm_setzero_ps(); R];
+        let mut f0 = [_mm_setzero_ps(); R];
+        let mut f1 = [_mm_setzero_ps(); R];
+        let mut f2 = [_mm_setzero_ps(); R];
+        let mut ksum = [_mm_setzero_ps(); R];
+        let mut evals = [[0u32; 4]; R];
+        for r in 0..R {
+            let b = bases[r];
+            x0[r] = ld(px, b);
+            x1[r] = ld(py, b);
+            x2[r] = ld(pz, b);
+            rv[r] = ld(rs, b);
+            kv[r] = ldi(kp, b);
+            sv[r] = ldi(sp, b);
+            kself[r] = ld(buf.kself.as_ptr(), b);
+            f1[r] = ld(buf.wy.as_ptr(), b);
+        }
+        for k in 0..NEIGHBOURS {
+            let bv = _mm_set1_epi32(1 << k);
+            let bw = _mm_set1_epi32(1 << (k ^ 1));
+            let hr = _mm_set1_ps(self.half_rest[k]);
+            for r in 0..R {
+                let j = (bases[r] as isize + LOCAL_STRIDE[k]) as usize;
+                let kw = ldi(kp, j);
+                let valid = _mm_cmpeq_epi32(_mm_and_si128(kw, gone), zero);
+                let sw = ldi(sp, j);
+                let intact = _mm_and_si128(
+                    _mm_cmpeq_epi32(_mm_and_si128(sv[r], bv), bv),
+                    _mm_cmpeq_epi32(_mm_and_si128(sw, bw), bw),
+                );
+                let rest = _mm_mul_ps(hr, _mm_add_ps(rv[r], ld(rs, j)));
+                // Stiffness: k_same (times the damage factor when either end is frost
+                // damaged) within one material and piece, the interface table otherwise.
+                let same =
+                    _mm_cmpeq_epi32(_mm_and_si128(_mm_xor_si128(kv[r], kw), same_bits), zero);
+                let sound = _mm_castsi128_ps(_mm_cmpeq_epi32(
+                    _mm_and_si128(_mm_or_si128(kv[r], kw), frost),
+                    zero,
+                ));
+                let factor = _mm_or_ps(_mm_and_ps(sound, one), _mm_andnot_ps(sound, damage));
+                let mut kk = _mm_mul_ps(kself[r], factor);
+                let im = _mm_movemask_ps(_mm_castsi128_ps(_mm_andnot_si128(same, valid)));
+                if im != 0 {
+                    let (mut ka, mut kb, mut kl) = ([0u32; 4], [0u32; 4], [0.0f32; 4]);
+                    _mm_storeu_si128(ka.as_mut_ptr() as *mut __m128i, kv[r]);
+                    _mm_storeu_si128(kb.as_mut_ptr() as *mut __m128i, kw);
+                    _mm_storeu_ps(kl.as_mut_ptr(), kk);
+                    for l in 0..4 {
+                        if im & (1 << l) != 0 {
+                            kl[l] =
+                                self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
+                        }
+                    }
+                    kk = _mm_loadu_ps(kl.as_ptr());
+                }
+                let d0 = _mm_sub_ps(ld(px, j), x0[r]);
+                let d1 = _mm_sub_ps(ld(py, j), x1[r]);
+                let d2 = _mm_sub_ps(ld(pz, j), x2[r]);
+                let len = _mm_sqrt_ps(_mm_add_ps(
+                    _mm_add_ps(_mm_mul_ps(d0, d0), _mm_mul_ps(d1, d1)),
+                    _mm_mul_ps(d2, d2),
+                ));
+                let carries = _mm_and_ps(
+                    _mm_castsi128_ps(valid),
+                    _mm_or_ps(_mm_castsi128_ps(intact), _mm_cmplt_ps(len, rest)),
+                );
+                let cm = _mm_movemask_ps(carries) as u32;
+                for l in 0..4 {
+                    evals[r][l] += (cm >> l) & 1;
+                }
+                let sc = _mm_and_ps(
+                    carries,
+                    _mm_div_ps(_mm_mul_ps(kk, _mm_sub_ps(len, rest)), len),
+                );
+                f0[r] = _mm_add_ps(f0[r], _mm_mul_ps(sc, d0));
+                f1[r] = _mm_add_ps(f1[r], _mm_mul_ps(sc, d1));
+                f2[r] = _mm_add_ps(f2[r], _mm_mul_ps(sc, d2));
+                ksum[r] = _mm_add_ps(ksum[r], _mm_and_ps(carries, kk));
+            }
+        }
+        let mut out = [Lanes::default(); R];
+        for r in 0..R {
+            let moves = _mm_cmpgt_ps(ksum[r], _mm_setzero_ps());
+            let dx0 = _mm_and_ps(moves, _mm_div_ps(f0[r], ksum[r]));
+            let dx1 = _mm_and_ps(moves, _mm_div_ps(f1[r], ksum[r]));
+            let dx2 = _mm_and_ps(moves, _mm_div_ps(f2[r], ksum[r]));
+            let n = _mm_sqrt_ps(_mm_add_ps(
+                _mm_add_ps(_mm_mul_ps(dx0, dx0), _mm_mul_ps(dx1, dx1)),
+                _mm_mul_ps(dx2, dx2),
+            ));
+            // A lane that does not move keeps its position (x + 0 would turn −0 into +0).
+            let keep = |x: __m128, d: __m128| {
+                _mm_or_ps(_mm_and_ps(moves, _mm_add_ps(x, d)), _mm_andnot_ps(moves, x))
+            };
+            _mm_storeu_ps(out[r].p[0].as_mut_ptr(), keep(x0[r], dx0));
+            _mm_storeu_ps(out[r].p[1].as_mut_ptr(), keep(x1[r], dx1));
+            _mm_storeu_ps(out[r].p[2].as_mut_ptr(), keep(x2[r], dx2));
+            _mm_storeu_ps(out[r].n.as_mut_ptr(), n);
+            out[r].evals = evals[r];
+        }
+        out
+    }
+
     /// Updates, in place, the movable voxels of block `b`: a Gauss–Seidel sweep over the
-    /// block, parity colour by parity colour, each in lattice order.
-    fn sweep_block(&self, b: usize, keep_moved: bool) -> BlockOut {
+    /// block, parity colour by parity colour, each in lattice order, on a cell-indexed copy of
+    /// the block and its halo ([`Kernel::fill`]); new positions go to the copy and to the
+    /// voxels.
+    fn sweep_block(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         let l = self.lattice;
+        self.fill(b, buf);
         let (bx, by, bz) = self.blocks.coords(b);
         let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
         let (x1, y1, z1) = (
@@ -551,32 +728,85 @@ impl Kernel<'_> {
             (y0 + BLOCK).min(l.ny),
             (z0 + BLOCK).min(l.nk()),
         );
-        let class = |i: usize, n: usize| (i == 0) as usize | ((i + 1 == n) as usize) << 1;
+        let simd = cfg!(target_arch = "x86_64") && !self.wide_pieces;
         let mut out = BlockOut::default();
+        const ROWS: usize = BLOCK / 2;
         for colour in 0..8 {
+            let cx = colour & 1;
+            let lanes_in_row = (x1 - x0 - cx).div_ceil(2);
             for kz in (z0 + ((colour >> 2) & 1)..z1).step_by(2) {
-                let mz = self.inside[2][class(kz, l.nk())];
+                // The rows of this colour in this plane, their first cell (local index) and
+                // which of their four cells the solver moves.
+                let mut rows = [(0usize, 0usize, 0u32); ROWS];
+                let mut nrows = 0;
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
-                    let myz = mz & self.inside[1][class(iy, l.ny)];
-                    let row = l.nx * (iy + l.ny * kz);
-                    for ix in (x0 + (colour & 1)..x1).step_by(2) {
-                        let cell = row + ix;
-                        let v = l.occupancy[cell];
-                        if v == EMPTY {
-                            continue;
-                        }
-                        let v = v as usize;
-                        let kv = self.key[v];
-                        if kv & (KEY_STILL | KEY_RIGID) != 0 {
-                            if kv & KEY_STILL == 0 {
-                                out.rigid.push(v as u32);
+                    let base = LOCAL * (iy - y0 + 1 + LOCAL * (kz - z0 + 1)) + 1 + cx;
+                    let mut movable = 0u32;
+                    for lane in 0..lanes_in_row {
+                        let li = base + 2 * lane;
+                        let kv = buf.key[li];
+                        if kv & (KEY_GONE | KEY_STILL | KEY_RIGID) != 0 {
+                            if kv & (KEY_GONE | KEY_STILL) == 0 {
+                                out.rigid.push(buf.id[li]);
                             }
                             continue;
                         }
-                        let inside = myz & self.inside[0][class(ix, l.nx)];
-                        let (p, n, e) = self.relax(v, cell, inside);
+                        movable |= 1 << lane;
+                    }
+                    if movable != 0 {
+                        rows[nrows] = (iy, base, movable);
+                        nrows += 1;
+                    }
+                }
+                if nrows == 0 {
+                    continue;
+                }
+                let mut res = [Lanes::default(); ROWS];
+                if simd {
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        // Rows past `nrows` repeat the first; their results are dropped.
+                        let mut bases = [rows[0].1; ROWS];
+                        for (r, row) in rows[..nrows].iter().enumerate() {
+                            bases[r] = row.1;
+                        }
+                        // SAFETY: every base and its neighbours lie in the padded buffer.
+                        res = unsafe {
+                            if nrows > 2 {
+                                self.relax_rows::<4>(buf, bases)
+                            } else {
+                                let two = self.relax_rows::<2>(buf, [bases[0], bases[1]]);
+                                [two[0], two[1], Lanes::default(), Lanes::default()]
+                            }
+                        };
+                    }
+                } else {
+                    for (r, &(_, base, movable)) in rows[..nrows].iter().enumerate() {
+                        for lane in 0..4 {
+                            if movable & (1 << lane) != 0 {
+                                let (p, n, e) = self.relax(buf, base + 2 * lane);
+                                for (a, &q) in p.iter().enumerate() {
+                                    res[r].p[a][lane] = q;
+                                }
+                                res[r].n[lane] = n;
+                                res[r].evals[lane] = e;
+                            }
+                        }
+                    }
+                }
+                for (r, &(iy, base, movable)) in rows[..nrows].iter().enumerate() {
+                    for lane in 0..4 {
+                        if movable & (1 << lane) == 0 {
+                            continue;
+                        }
+                        let li = base + 2 * lane;
+                        let ix = x0 + cx + 2 * lane;
+                        let v = buf.id[li] as usize;
+                        let res = &res[r];
+                        let p = [res.p[0][lane], res.p[1][lane], res.p[2][lane]];
+                        let n = res.n[lane];
                         out.updates += 1;
-                        out.evals += e as u64;
+                        out.evals += res.evals[lane] as u64;
                         if !(p[0].is_finite()
                             && p[1].is_finite()
                             && p[2].is_finite()
@@ -588,13 +818,17 @@ impl Kernel<'_> {
                         if n <= 0.0 {
                             continue;
                         }
-                        // SAFETY: voxel v is in block b and of this colour: only this worker
-                        // touches its position and stamp in this pass (see [`Shared`]).
+                        let old = [buf.px[li], buf.py[li], buf.pz[li]];
+                        buf.px[li] = p[0];
+                        buf.py[li] = p[1];
+                        buf.pz[li] = p[2];
+                        // SAFETY: voxel v is in block b: only this worker touches its
+                        // position and stamp in this pass (see [`Shared`]).
                         unsafe {
                             let t = self.touch.0.add(v);
                             if *t != self.step_stamp {
                                 *t = self.step_stamp;
-                                out.touched.push((v as u32, self.pos(v)));
+                                out.touched.push((v as u32, old));
                             }
                             *self.pos.0.add(v) = p;
                         }
@@ -609,6 +843,66 @@ impl Kernel<'_> {
             }
         }
         out
+    }
+}
+
+/// Results of a row of four cells: new positions (x, y, z lanes), update lengths, forces
+/// evaluated.
+#[derive(Clone, Copy, Default)]
+struct Lanes {
+    p: [[f32; 4]; 3],
+    n: [f32; 4],
+    evals: [u32; 4],
+}
+
+/// Cells per edge of a block with its halo.
+const LOCAL: usize = BLOCK + 2;
+
+/// Index offset of each lattice direction in a [`Local`] buffer.
+const LOCAL_STRIDE: [isize; NEIGHBOURS] = {
+    let mut s = [0isize; NEIGHBOURS];
+    let mut k = 0;
+    while k < NEIGHBOURS {
+        let o = OFFSETS[k];
+        s[k] = o[0] as isize + LOCAL as isize * (o[1] as isize + LOCAL as isize * o[2] as isize);
+        k += 1;
+    }
+    s
+};
+
+/// A block and its one-cell halo, cell-indexed (x fastest), as a struct of arrays: the
+/// kernel's working copy, so that the 18 neighbours of a cell are at fixed offsets in a few
+/// kilobytes of cache and four cells of a row load as one vector.
+struct Local {
+    px: Vec<f32>,
+    py: Vec<f32>,
+    pz: Vec<f32>,
+    /// Rest-length scale.
+    rs: Vec<f32>,
+    /// Gravity on the voxel, −m·g (N, along y).
+    wy: Vec<f32>,
+    /// k_same of the voxel's mechanical material (N/m).
+    kself: Vec<f32>,
+    key: Vec<u32>,
+    springs: Vec<u32>,
+    id: Vec<u32>,
+}
+
+impl Local {
+    fn new() -> Local {
+        // 8 cells of padding: the vector loads read up to 7 cells past a lane's index.
+        let n = LOCAL * LOCAL * LOCAL + 8;
+        Local {
+            px: vec![0.0; n],
+            py: vec![0.0; n],
+            pz: vec![0.0; n],
+            rs: vec![1.0; n],
+            wy: vec![0.0; n],
+            kself: vec![0.0; n],
+            key: vec![KEY_GONE; n],
+            springs: vec![0; n],
+            id: vec![0; n],
+        }
     }
 }
 
@@ -634,7 +928,6 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if !solver.blocks.as_ref().is_some_and(|b| b.fits(lattice)) {
         solver.blocks = Some(BlockGrid::new(lattice));
     }
-    let stride = strides(lattice);
     let h = lattice.h as f32;
     let g = mp.gravity_m_s2 as f32;
     // Positions are f32 in patch coordinates, so they resolve ~ε·extent (6e-8 m at 0.9 m):
@@ -678,7 +971,6 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     for (k, r) in half_rest.iter_mut().enumerate() {
         *r = rest_factor(k) * h * 0.5;
     }
-    let inside = [inside_masks(0), inside_masks(1), inside_masks(2)];
     for sweep in 0..mp.iterations {
         if active.is_empty() {
             break;
@@ -705,17 +997,18 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     touch: Shared(solver.touch.as_mut_ptr()),
                     stiff: &stiff,
                     mass,
-                    stride,
                     half_rest,
-                    inside,
                     wide_pieces,
+                    damage: pairs.damage,
                     g,
                     tol,
                     step_stamp,
                 };
                 blocks
                     .par_iter()
-                    .map(|&b| kern.sweep_block(b as usize, last))
+                    .map_init(Local::new, |buf, &b| {
+                        kern.sweep_block(b as usize, last, buf)
+                    })
                     .collect()
             };
             for (&b, o) in blocks.iter().zip(outs) {
