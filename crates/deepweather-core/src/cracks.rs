@@ -20,7 +20,9 @@ use std::collections::HashMap;
 use std::io::Write;
 
 use crate::error::OutputError;
-use crate::lattice::{Lattice, EMPTY, NEIGHBOURS};
+use rayon::prelude::*;
+
+use crate::lattice::{Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::sim::StepContext;
 use crate::springs::{partner, strides};
 use crate::state::State;
@@ -196,20 +198,20 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
     dist2(cp, cq) < dmax * dmax
 }
 
-/// Breaks every intact spring crossing segment a–b between the crack points of voxels `va`
-/// and `vb` (paper step 3.3); returns the ends of those broken.
+/// The intact springs crossing segment a–b between the crack points of voxels `va` and `vb`
+/// (paper step 3.3), as (voxel, direction) with the direction's even member.
 ///
 /// A spring crosses the segment when the two come closer than h/2 with both closest points in
 /// the middle 80 % of their lengths. The segment is at most r = 1.5·h long, so the two voxels
 /// are lattice neighbours and a spring crossing the middle of their segment joins two cells
 /// next to both of them: only springs between cells within one cell of both home cells (the
 /// intersection of their 3×3×3 neighbourhoods, 12–27 cells) are tested.
-fn break_crossing(
+fn crossing_springs(
     lattice: &Lattice,
-    voxels: &mut VoxelSet,
+    voxels: &VoxelSet,
     (a, va): ([f32; 3], u32),
     (b, vb): ([f32; 3], u32),
-) -> Vec<u32> {
+) -> Vec<(u32, u8)> {
     let h = lattice.h as f32;
     let stride = strides(lattice);
     let ca = lattice.coords(voxels.cell[va as usize] as usize);
@@ -225,11 +227,7 @@ fn break_crossing(
             return Vec::new();
         }
     }
-    let inside = |cell: usize| {
-        let (x, y, z) = lattice.coords(cell);
-        (lo[0]..=hi[0]).contains(&x) && (lo[1]..=hi[1]).contains(&y) && (lo[2]..=hi[2]).contains(&z)
-    };
-    let mut ends = Vec::new();
+    let mut out = Vec::new();
     for kz in lo[2]..=hi[2] {
         for iy in lo[1]..=hi[1] {
             for ix in lo[0]..=hi[0] {
@@ -239,25 +237,31 @@ fn break_crossing(
                 }
                 let v = v as usize;
                 for k in (0..NEIGHBOURS).step_by(2) {
+                    // The partner's cell must be inside the box too.
+                    let o = OFFSETS[k];
+                    let q = [ix as i64 + o[0] as i64, iy as i64 + o[1] as i64, kz as i64 + o[2] as i64];
+                    if (0..3).any(|i| q[i] < lo[i] as i64 || q[i] > hi[i] as i64) {
+                        continue;
+                    }
                     let Some(w) = partner(lattice, voxels, &stride, v, k) else {
                         continue;
                     };
-                    if !inside(voxels.cell[w] as usize) {
-                        continue;
-                    }
                     if segments_cross(a, b, voxels.pos[v], voxels.pos[w], 0.5 * h) {
-                        voxels.break_spring(lattice, v as u32, k);
-                        ends.push(v as u32);
-                        ends.push(w as u32);
+                        out.push((v as u32, k as u8));
                     }
                 }
             }
         }
     }
-    ends
+    out
 }
 
 /// Runs the cracks stage for one step.
+///
+/// The clustering (steps 1–4 without the crossing springs) runs point by point as the paper
+/// orders it; the crossing tests of all segments then run in parallel on the state the stage
+/// started with, and their springs break in segment order, each only if still intact: the
+/// same springs, in the same order, as breaking them segment by segment.
 pub fn run(state: &mut State, ctx: &StepContext) {
     let State {
         lattice,
@@ -275,6 +279,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         cs.cell = r;
     }
     let pending = std::mem::take(&mut cs.pending);
+    // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits them.
+    let mut segments: Vec<(u32, u32)> = Vec::new();
     for &p in &pending {
         let pi = p as usize;
         // Step 2: a point whose voxel fell is removed.
@@ -315,23 +321,42 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 cs.parent[hi as usize] = lo;
                 cs.count -= 1;
             }
-            // Step 3.3: springs crossing p–q break.
-            let ends = break_crossing(
-                lattice,
-                voxels,
-                (pos, cs.voxel[pi]),
-                (cs.points[q as usize], cs.voxel[q as usize]),
-            );
-            let n = ends.len() as u64 / 2;
-            events.springs_broken += n;
-            events.broken_this_step += n;
-            cs.crossing_broken += n;
-            solver.broken_ends.extend_from_slice(&ends);
-            solver.seeds.extend_from_slice(&ends);
+            segments.push((p, q));
         }
         let key = cs.key(pos);
         cs.grid.entry(key).or_default().push(p);
     }
+    // Step 3.3: springs crossing each segment p–q break.
+    let found: Vec<Vec<(u32, u8)>> = {
+        let (cs, vx) = (&*cs, &*voxels);
+        segments
+            .par_iter()
+            .map(|&(p, q)| {
+                crossing_springs(
+                    lattice,
+                    vx,
+                    (cs.points[p as usize], cs.voxel[p as usize]),
+                    (cs.points[q as usize], cs.voxel[q as usize]),
+                )
+            })
+            .collect()
+    };
+    let stride = strides(lattice);
+    let mut ends = Vec::new();
+    for (v, k) in found.into_iter().flatten() {
+        let Some(w) = partner(lattice, voxels, &stride, v as usize, k as usize) else {
+            continue;
+        };
+        voxels.break_spring(lattice, v, k as usize);
+        ends.push(v);
+        ends.push(w as u32);
+    }
+    let n = ends.len() as u64 / 2;
+    events.springs_broken += n;
+    events.broken_this_step += n;
+    cs.crossing_broken += n;
+    solver.broken_ends.extend_from_slice(&ends);
+    solver.seeds.extend_from_slice(&ends);
 }
 
 /// Writes the cracks as polylines in ASCII PLY: one vertex per assigned crack point (patch
