@@ -16,10 +16,10 @@
 //! is linear in the number of new crack points. Each point remembers the point it joined,
 //! which gives every crack a tree of edges: the polylines written by [`write_cracks_ply`].
 
-use std::collections::HashMap;
 use std::io::Write;
 
 use crate::error::OutputError;
+use crate::fasthash::FastMap;
 use rayon::prelude::*;
 
 use crate::lattice::{Lattice, EMPTY, NEIGHBOURS, OFFSETS};
@@ -58,9 +58,9 @@ pub struct CrackSet {
     /// Points placed since the last cracks stage.
     pub pending: Vec<u32>,
     /// The crack point of each voxel that has one.
-    pub by_voxel: HashMap<u32, u32>,
+    pub by_voxel: FastMap<u32, u32>,
     /// Spatial hash: cell (of edge r) → assigned points.
-    grid: HashMap<(i32, i32, i32), Vec<u32>>,
+    grid: FastMap<(i32, i32, i32), Vec<u32>>,
     /// Edge of the hash cells, m (0 until the first run).
     cell: f32,
     /// Number of cracks (distinct roots).
@@ -141,7 +141,7 @@ impl CrackSet {
     #[allow(clippy::needless_range_loop)]
     pub fn assigned(&self) -> CrackView {
         let mut index = vec![NONE; self.points.len()];
-        let mut ids: HashMap<u32, u32> = HashMap::new();
+        let mut ids: FastMap<u32, u32> = FastMap::default();
         let mut pts = Vec::new();
         let mut crack = Vec::new();
         for p in 0..self.points.len() {
@@ -187,8 +187,15 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
     if a <= 0.0 || c <= 0.0 || den <= 1e-4 * a * c {
         return false;
     }
-    let s = (b * e - c * d) / den;
-    let t = (a * e - b * d) / den;
+    // A conservative pre-filter without divisions (margins 9 % / 91 %, so it never rejects
+    // what the exact test below accepts): most springs near a crack segment fail here.
+    let (ns, nt) = (b * e - c * d, a * e - b * d);
+    let (lo, hi) = (0.09 * den, 0.91 * den);
+    if ns < lo || ns > hi || nt < lo || nt > hi {
+        return false;
+    }
+    let s = ns / den;
+    let t = nt / den;
     const M: f32 = 0.1;
     if !(M..=1.0 - M).contains(&s) || !(M..=1.0 - M).contains(&t) {
         return false;
@@ -239,7 +246,11 @@ fn crossing_springs(
                 for k in (0..NEIGHBOURS).step_by(2) {
                     // The partner's cell must be inside the box too.
                     let o = OFFSETS[k];
-                    let q = [ix as i64 + o[0] as i64, iy as i64 + o[1] as i64, kz as i64 + o[2] as i64];
+                    let q = [
+                        ix as i64 + o[0] as i64,
+                        iy as i64 + o[1] as i64,
+                        kz as i64 + o[2] as i64,
+                    ];
                     if (0..3).any(|i| q[i] < lo[i] as i64 || q[i] > hi[i] as i64) {
                         continue;
                     }

@@ -40,6 +40,7 @@ pub mod error;
 pub mod expansion;
 pub mod fall_dynamics;
 pub mod falling;
+pub mod fasthash;
 pub mod generator;
 pub mod growth;
 pub mod lattice;

@@ -518,8 +518,6 @@ impl Kernel<'_> {
                     buf.py[li] = p[1];
                     buf.pz[li] = p[2];
                     buf.rs[li] = self.rest_scale[v];
-                    buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
-                    buf.kself[li] = self.stiff.same[(kv & KEY_MAT) as usize];
                 }
             }
         }
@@ -529,6 +527,7 @@ impl Kernel<'_> {
     /// length and the forces evaluated (as [`spring_force`]). The portable kernel; see
     /// [`Kernel::relax4`] for the one x86-64 runs.
     #[inline(always)]
+    #[allow(clippy::needless_range_loop)]
     fn relax(&self, buf: &Local, li: usize) -> ([f32; 3], f32, u32) {
         let kv = buf.key[li];
         let (x0, x1, x2, rv) = (buf.px[li], buf.py[li], buf.pz[li], buf.rs[li]);
@@ -752,6 +751,10 @@ impl Kernel<'_> {
                             continue;
                         }
                         movable |= 1 << lane;
+                        // Gravity and k_same, needed only where a voxel is updated.
+                        let v = buf.id[li] as usize;
+                        buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
+                        buf.kself[li] = self.stiff.same[(kv & KEY_MAT) as usize];
                     }
                     if movable != 0 {
                         rows[nrows] = (iy, base, movable);
@@ -879,9 +882,9 @@ struct Local {
     pz: Vec<f32>,
     /// Rest-length scale.
     rs: Vec<f32>,
-    /// Gravity on the voxel, −m·g (N, along y).
+    /// Gravity on the voxel, −m·g (N, along y), and k_same of its mechanical material
+    /// (N/m): set for the cells being updated only (stale elsewhere, never read there).
     wy: Vec<f32>,
-    /// k_same of the voxel's mechanical material (N/m).
     kself: Vec<f32>,
     key: Vec<u32>,
     springs: Vec<u32>,
@@ -1098,4 +1101,105 @@ pub fn kinetic_energy_j(state: &State, materials: &MaterialTable) -> f64 {
                     + u[2] as f64 * u[2] as f64)
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A block buffer of jittered lattice positions with random materials, frost damage,
+    /// broken springs, gone cells and growth.
+    fn random_local(seed: u64, h: f32) -> Local {
+        let mut s = seed;
+        let mut next = move || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 33) as u32
+        };
+        let mut buf = Local::new();
+        for lz in 0..LOCAL {
+            for ly in 0..LOCAL {
+                for lx in 0..LOCAL {
+                    let li = lx + LOCAL * (ly + LOCAL * lz);
+                    let mut jitter = || (next() % 2001) as f32 / 1000.0 - 1.0;
+                    buf.px[li] = (lx as f32 + 0.05 * jitter()) * h;
+                    buf.py[li] = (ly as f32 + 0.05 * jitter()) * h;
+                    buf.pz[li] = (lz as f32 + 0.05 * jitter()) * h;
+                    buf.rs[li] = 1.0 + 0.02 * (next() % 100) as f32 / 100.0;
+                    let mat = next() % MATERIAL_COUNT as u32;
+                    let frost = if next() % 8 == 0 { KEY_FROST } else { 0 };
+                    let gone = if next() % 10 == 0 { KEY_GONE } else { 0 };
+                    let piece = (next() % 3) << KEY_PIECE_SHIFT;
+                    buf.key[li] = mat | frost | gone | piece;
+                    buf.springs[li] = (next() | next()) & ((1 << NEIGHBOURS) - 1);
+                    buf.id[li] = li as u32;
+                    buf.wy[li] = (next() % 1000) as f32 * -1e-4;
+                }
+            }
+        }
+        buf
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_vector_kernel_gives_the_bits_of_the_scalar_one() {
+        let h = 0.01f32;
+        let materials = MaterialTable::default();
+        let pairs = PairTable::new(&materials, &MechanicsParams::default(), h as f64);
+        let stiff = Stiffness::new(&pairs);
+        let lattice = Lattice::new(1, 1, 1, 0, h as f64);
+        let blocks = BlockGrid::new(&lattice);
+        let mut half_rest = [0.0f32; NEIGHBOURS];
+        for (k, r) in half_rest.iter_mut().enumerate() {
+            *r = rest_factor(k) * h * 0.5;
+        }
+        let kern = Kernel {
+            lattice: &lattice,
+            blocks: &blocks,
+            key: &[],
+            springs: &[],
+            material: &[],
+            piece: &[],
+            rest_scale: &[],
+            pos: Shared(std::ptr::null_mut()),
+            touch: Shared(std::ptr::null_mut()),
+            stiff: &stiff,
+            mass: pairs.mass,
+            half_rest,
+            wide_pieces: false,
+            damage: pairs.damage,
+            g: 9.81,
+            tol: 1e-9,
+            step_stamp: 1,
+        };
+        let mut compared = 0;
+        for seed in 0..20 {
+            let mut buf = random_local(seed, h);
+            for li in 0..LOCAL * LOCAL * LOCAL {
+                buf.kself[li] = stiff.same[(buf.key[li] & KEY_MAT) as usize];
+            }
+            for lz in 1..=BLOCK {
+                for cx in 0..2 {
+                    let bases: [usize; 4] =
+                        std::array::from_fn(|r| LOCAL * (1 + 2 * r + LOCAL * lz) + 1 + cx);
+                    // SAFETY: the bases are inner cells of the padded buffer.
+                    let rows = unsafe { kern.relax_rows::<4>(&buf, bases) };
+                    for (r, &base) in bases.iter().enumerate() {
+                        for lane in 0..4 {
+                            let li = base + 2 * lane;
+                            if buf.key[li] & KEY_GONE != 0 {
+                                continue;
+                            }
+                            let (p, n, e) = kern.relax(&buf, li);
+                            let q = [rows[r].p[0][lane], rows[r].p[1][lane], rows[r].p[2][lane]];
+                            assert_eq!(p.map(f32::to_bits), q.map(f32::to_bits), "cell {li}");
+                            assert_eq!(n.to_bits(), rows[r].n[lane].to_bits(), "cell {li}");
+                            assert_eq!(e, rows[r].evals[lane], "cell {li}");
+                            compared += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(compared > 4000, "{compared} cells compared");
+    }
 }
