@@ -55,10 +55,12 @@ STAGE_BYTES: dict[str, tuple[tuple[str, float], ...]] = {
     # and the material of the cell (17 B; neighbours come from cache), writes the next θ_r
     # (8 B) and copies it back (16 B): 41 B.
     "water": (("particles_processed", 40.0), ("flight_substeps", 8.0), ("hops", 40.0), ("continuum_cell_updates", 41.0)),
-    # A spring evaluation gathers the neighbour's occupancy (4), mask (4), material and flags
-    # (2), piece (4), position (12) and rest scale (4): 30 B, an upper bound on DRAM traffic
-    # (neighbouring voxels share cache lines).
-    "springs": (("spring_updates", 30.0),),
+    # The solver sweeps 8³-cell blocks through a copy of the block and a one-cell halo
+    # (springs.rs): per cell swept it reads ≤ (10/8)³ = 1.95 cells of occupancy (4), key (4),
+    # spring mask (4), position (12) and rest scale (4), 55 B, and per voxel update reads the
+    # material (1) and writes the position (12): 68 B per voxel update. The 18 neighbours of
+    # an update then come from the copy, in cache.
+    "springs": (("voxel_updates", 68.0),),
     # Breakage checks the 18 springs of every voxel the solver moved, 30 B each.
     "breakage": (("touched_voxels", 18 * 30.0),),
     # Cracks hash every crack point (12 B position + 4 B crack + ~16 B of hash entry).
