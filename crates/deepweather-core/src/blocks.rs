@@ -1,83 +1,70 @@
-//! The solver's block grid: the lattice cut into 8×8×8-cell blocks, the unit of activity of
-//! the springs stage (DESIGN §10, docs/PERFORMANCE.md "Solver kernel").
+//! The solver's block grid: the lattice cut into 8×8×8-cell blocks, the unit of work of the
+//! springs stage (DESIGN §10, docs/PERFORMANCE.md "Solver kernel").
 //!
-//! A block is active when a voxel in it, or one within a spring's reach of it in a
-//! neighbouring block, changed: it moved by more than the tolerance in the last sweep, its
-//! growth changed, a spring of it broke. Active blocks are swept whole, cell by cell in
-//! lattice order, so the solver's memory traffic is a few dense streams instead of gathers
-//! through a sorted voxel list, and keeping the active set costs one mask per block instead
-//! of a sort per sweep.
+//! A cell is *active* — its voxel is updated in the next sweep — when it lies within one
+//! cell (3×3×3 box, a superset of the 18-neighbourhood) of a *source*: a voxel that moved by
+//! more than the tolerance in the last sweep, whose growth changed or one of whose springs
+//! broke. Sources are marked per cell ([`BlockGrid::mark_cell`], [`BlockGrid::mark_sources`]);
+//! [`BlockGrid::take_active`] dilates them into the 512-bit cell masks of the blocks they
+//! reach and returns the blocks with any active cell. Active blocks are swept whole in memory
+//! (a copy of the block and a halo) but only their active cells are updated, so a thin active
+//! shell does not pay for the whole of each block it touches.
 //!
-//! A change at a cell marks its own block and, when the cell lies on a face, edge or corner
-//! of its block, the blocks across it (the 18-neighbourhood reaches one cell out). The marks
-//! of a block are a 27-bit mask over its neighbour blocks, bit `(dx+1) + 3(dy+1) + 9(dz+1)`.
+//! A block's mask is 8 words, one per z-plane of the block, bit `lx + 8·ly`.
 
 use crate::lattice::Lattice;
 
 /// Cells per block edge.
 pub const BLOCK: usize = 8;
 
-/// The block grid of a lattice, with the marks gathered for the next sweep.
+/// A 512-bit set of the cells of one block: word `lz`, bit `lx + 8·ly`.
+pub type CellMask = [u64; BLOCK];
+
+/// Every cell of a block.
+pub const ALL_CELLS: CellMask = [u64::MAX; BLOCK];
+
+/// Cells per edge of a block with its one-cell halo.
+const FRAME: usize = BLOCK + 2;
+
+/// The block grid of a lattice, with the sources and active cells of the next sweep.
 #[derive(Clone, Debug, Default)]
 pub struct BlockGrid {
     pub nbx: usize,
     pub nby: usize,
     pub nbz: usize,
-    /// Pending marks per block: the neighbour blocks to activate.
-    pending: Vec<u32>,
-    /// Blocks with a non-zero pending mask.
-    dirty: Vec<u32>,
-    /// Dedupe stamps for [`BlockGrid::take_active`].
-    stamp: Vec<u32>,
-    epoch: u32,
-    /// The 27 marks a cell can set, by its position in its block along each axis
-    /// (0: first cell, 1: inside, 2: last cell, 3: both, for a one-cell block).
-    near: Vec<u32>,
+    /// Source cells per block, not yet dilated.
+    src: Vec<CellMask>,
+    /// Blocks with a source.
+    src_dirty: Vec<u32>,
+    /// Active cells per block (valid for the blocks [`BlockGrid::take_active`] returned).
+    cells: Vec<CellMask>,
+    /// Blocks whose `cells` are not all zero.
+    active: Vec<u32>,
+    /// Whether the next [`BlockGrid::take_active`] makes every cell active.
+    all: bool,
 }
 
-/// Position class of local coordinate `l` in a block of `n` cells along one axis.
 #[inline]
-fn class(l: usize, n: usize) -> usize {
-    (l == 0) as usize | (((l + 1) == n) as usize) << 1
+fn is_zero(m: &CellMask) -> bool {
+    m.iter().all(|&w| w == 0)
 }
 
 impl BlockGrid {
-    /// The block grid of `lattice`, with no marks.
+    /// The block grid of `lattice`, with nothing marked.
     pub fn new(lattice: &Lattice) -> BlockGrid {
         let nbx = lattice.nx.div_ceil(BLOCK);
         let nby = lattice.ny.div_ceil(BLOCK);
         let nbz = lattice.nk().div_ceil(BLOCK);
         let n = nbx * nby * nbz;
-        let mut near = vec![0u32; 64];
-        for (i, m) in near.iter_mut().enumerate() {
-            let axes = [i & 3, (i >> 2) & 3, (i >> 4) & 3];
-            let reach = |c: usize| -> Vec<i32> {
-                let mut d = vec![0];
-                if c & 1 != 0 {
-                    d.push(-1);
-                }
-                if c & 2 != 0 {
-                    d.push(1);
-                }
-                d
-            };
-            for dz in reach(axes[2]) {
-                for dy in reach(axes[1]) {
-                    for dx in reach(axes[0]) {
-                        *m |= 1 << ((dx + 1) + 3 * (dy + 1) + 9 * (dz + 1));
-                    }
-                }
-            }
-        }
         BlockGrid {
             nbx,
             nby,
             nbz,
-            pending: vec![0; n],
-            dirty: Vec::new(),
-            stamp: vec![0; n],
-            epoch: 0,
-            near,
+            src: vec![[0; BLOCK]; n],
+            src_dirty: Vec::new(),
+            cells: vec![[0; BLOCK]; n],
+            active: Vec::new(),
+            all: false,
         }
     }
 
@@ -114,79 +101,142 @@ impl BlockGrid {
         )
     }
 
-    /// The marks a change at cell `(ix, iy, kz)` sets on its block (see the module doc).
+    /// The active cells of block `b` in this sweep.
     #[inline]
-    pub fn near_mask(&self, (ix, iy, kz): (usize, usize, usize)) -> u32 {
-        let c = class(ix % BLOCK, BLOCK)
-            | class(iy % BLOCK, BLOCK) << 2
-            | class(kz % BLOCK, BLOCK) << 4;
-        self.near[c]
+    pub fn cells(&self, b: usize) -> &CellMask {
+        &self.cells[b]
     }
 
-    /// The block of cell `(ix, iy, kz)`.
-    #[inline]
-    pub fn block_of(&self, (ix, iy, kz): (usize, usize, usize)) -> usize {
-        self.index(ix / BLOCK, iy / BLOCK, kz / BLOCK)
+    /// All active-cell masks, indexed by block.
+    pub fn all_cells(&self) -> &[CellMask] {
+        &self.cells
     }
 
-    /// Marks block `b` with `mask`.
+    /// Marks the cell `(ix, iy, kz)` as a source.
     #[inline]
-    pub fn mark(&mut self, b: usize, mask: u32) {
-        if mask == 0 {
+    pub fn mark_cell(&mut self, (ix, iy, kz): (usize, usize, usize)) {
+        let b = self.index(ix / BLOCK, iy / BLOCK, kz / BLOCK);
+        if is_zero(&self.src[b]) {
+            self.src_dirty.push(b as u32);
+        }
+        self.src[b][kz % BLOCK] |= 1 << (ix % BLOCK + BLOCK * (iy % BLOCK));
+    }
+
+    /// Marks the cells of `mask` in block `b` as sources.
+    #[inline]
+    pub fn mark_sources(&mut self, b: usize, mask: &CellMask) {
+        if is_zero(mask) {
             return;
         }
-        if self.pending[b] == 0 {
-            self.dirty.push(b as u32);
+        if is_zero(&self.src[b]) {
+            self.src_dirty.push(b as u32);
         }
-        self.pending[b] |= mask;
+        for (s, m) in self.src[b].iter_mut().zip(mask) {
+            *s |= m;
+        }
     }
 
-    /// Marks a change at cell `(ix, iy, kz)`.
-    #[inline]
-    pub fn mark_cell(&mut self, at: (usize, usize, usize)) {
-        let (b, m) = (self.block_of(at), self.near_mask(at));
-        self.mark(b, m);
-    }
-
-    /// Marks every block.
+    /// Makes every cell of every block active in the next sweep (the first step).
     pub fn mark_all(&mut self) {
-        for b in 0..self.len() {
-            self.mark(b, 1 << 13);
+        self.all = true;
+    }
+
+    /// Forgets the active cells of the last sweep.
+    fn clear_active(&mut self) {
+        for &b in &self.active {
+            self.cells[b as usize] = [0; BLOCK];
+        }
+        self.active.clear();
+    }
+
+    /// ORs `mask` into the active cells of block `(bx, by, bz)` (given as signed, skipped
+    /// when outside the grid).
+    fn activate(&mut self, (bx, by, bz): (isize, isize, isize), mask: &CellMask) {
+        if bx < 0 || by < 0 || bz < 0 {
+            return;
+        }
+        let (bx, by, bz) = (bx as usize, by as usize, bz as usize);
+        if bx >= self.nbx || by >= self.nby || bz >= self.nbz || is_zero(mask) {
+            return;
+        }
+        let b = self.index(bx, by, bz);
+        if is_zero(&self.cells[b]) {
+            self.active.push(b as u32);
+        }
+        for (c, m) in self.cells[b].iter_mut().zip(mask) {
+            *c |= m;
         }
     }
 
-    /// The blocks the pending marks activate, ascending, and clears the marks.
+    /// Dilates the sources into active cells, clears the sources, and returns the blocks with
+    /// an active cell, ascending. The active cells of the previous call are forgotten.
     pub fn take_active(&mut self) -> Vec<u32> {
-        self.epoch = self.epoch.wrapping_add(1);
-        if self.epoch == 0 {
-            self.stamp.iter_mut().for_each(|s| *s = 0);
-            self.epoch = 1;
+        let dirty = std::mem::take(&mut self.src_dirty);
+        self.clear_active();
+        if std::mem::take(&mut self.all) {
+            for &b in &dirty {
+                self.src[b as usize] = [0; BLOCK];
+            }
+            self.cells.iter_mut().for_each(|c| *c = ALL_CELLS);
+            self.active = (0..self.len() as u32).collect();
+            return self.active.clone();
         }
-        let mut out = Vec::with_capacity(self.dirty.len() * 2);
-        let (nbx, nby, nbz) = (self.nbx as isize, self.nby as isize, self.nbz as isize);
-        for &b in &self.dirty {
+        for &b in &dirty {
             let b = b as usize;
-            let mut m = std::mem::take(&mut self.pending[b]);
-            let (bx, by, bz) = self.coords(b);
-            while m != 0 {
-                let bit = m.trailing_zeros() as isize;
-                m &= m - 1;
-                let (x, y, z) = (
-                    bx as isize + bit % 3 - 1,
-                    by as isize + (bit / 3) % 3 - 1,
-                    bz as isize + bit / 9 - 1,
-                );
-                if x < 0 || y < 0 || z < 0 || x >= nbx || y >= nby || z >= nbz {
-                    continue;
+            let src = std::mem::replace(&mut self.src[b], [0; BLOCK]);
+            // The sources dilated by one cell, in a frame of the block and its halo: row
+            // (fy, fz) holds bits fx = 0..10 (fx = lx + 1).
+            let mut frame = [0u16; FRAME * FRAME];
+            for (lz, &word) in src.iter().enumerate() {
+                for ly in 0..BLOCK {
+                    let row = ((word >> (BLOCK * ly)) & 0xFF) as u16;
+                    if row == 0 {
+                        continue;
+                    }
+                    let r = row << 1;
+                    let r = r | (r << 1) | (r >> 1);
+                    for fz in lz..lz + 3 {
+                        for fy in ly..ly + 3 {
+                            frame[fy + FRAME * fz] |= r;
+                        }
+                    }
                 }
-                let n = self.index(x as usize, y as usize, z as usize);
-                if self.stamp[n] != self.epoch {
-                    self.stamp[n] = self.epoch;
-                    out.push(n as u32);
+            }
+            // Split the frame among the 27 blocks it overlaps: along each axis the frame's
+            // first cell is the last of the block before, its last the first of the block after.
+            let (bx, by, bz) = self.coords(b);
+            let part = |d: usize| match d {
+                0 => (0usize, 1usize, BLOCK - 1),
+                1 => (1, BLOCK, 0),
+                _ => (FRAME - 1, 1, 0),
+            };
+            for dz in 0..3 {
+                let (fz0, nz, tz0) = part(dz);
+                for dy in 0..3 {
+                    let (fy0, ny, ty0) = part(dy);
+                    for dx in 0..3 {
+                        let (fx0, nx, tx0) = part(dx);
+                        let xmask = (1u16 << nx) - 1;
+                        let mut m: CellMask = [0; BLOCK];
+                        for z in 0..nz {
+                            for y in 0..ny {
+                                let bits = (frame[fy0 + y + FRAME * (fz0 + z)] >> fx0) & xmask;
+                                m[tz0 + z] |= (bits as u64) << (tx0 + BLOCK * (ty0 + y));
+                            }
+                        }
+                        self.activate(
+                            (
+                                bx as isize + dx as isize - 1,
+                                by as isize + dy as isize - 1,
+                                bz as isize + dz as isize - 1,
+                            ),
+                            &m,
+                        );
+                    }
                 }
             }
         }
-        self.dirty.clear();
+        let mut out = self.active.clone();
         out.sort_unstable();
         out
     }
@@ -201,39 +251,84 @@ mod tests {
         Lattice::new(nx, ny, nz, 0, 0.01)
     }
 
+    /// The active cells of the grid, as global coordinates, sorted.
+    fn active_cells(g: &BlockGrid, blocks: &[u32]) -> Vec<(usize, usize, usize)> {
+        let mut out = Vec::new();
+        for &b in blocks {
+            let (bx, by, bz) = g.coords(b as usize);
+            for (lz, w) in g.cells(b as usize).iter().enumerate() {
+                for bit in 0..64 {
+                    if w >> bit & 1 != 0 {
+                        out.push((bx * 8 + bit % 8, by * 8 + bit / 8, bz * 8 + lz));
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    fn box_around(
+        (x, y, z): (usize, usize, usize),
+        n: (usize, usize, usize),
+    ) -> Vec<(usize, usize, usize)> {
+        let mut out = Vec::new();
+        for cz in z.saturating_sub(1)..=(z + 1).min(n.2 - 1) {
+            for cy in y.saturating_sub(1)..=(y + 1).min(n.1 - 1) {
+                for cx in x.saturating_sub(1)..=(x + 1).min(n.0 - 1) {
+                    out.push((cx, cy, cz));
+                }
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
     #[test]
-    fn an_inner_cell_activates_only_its_block() {
+    fn an_inner_source_activates_its_box_in_its_block() {
         let mut g = BlockGrid::new(&lattice(24, 24, 24));
         g.mark_cell((11, 12, 13));
-        assert_eq!(g.take_active(), vec![g.index(1, 1, 1) as u32]);
-        assert!(g.take_active().is_empty(), "marks are cleared");
+        let blocks = g.take_active();
+        assert_eq!(blocks, vec![g.index(1, 1, 1) as u32]);
+        assert_eq!(
+            active_cells(&g, &blocks),
+            box_around((11, 12, 13), (24, 24, 24))
+        );
+        assert!(g.take_active().is_empty(), "sources are used once");
     }
 
     #[test]
-    fn a_corner_cell_activates_the_blocks_it_touches() {
+    fn a_corner_source_spills_into_the_blocks_it_touches() {
         let mut g = BlockGrid::new(&lattice(24, 24, 24));
-        g.mark_cell((8, 15, 12));
-        let mut want: Vec<u32> = [(0, 1, 1), (1, 1, 1), (0, 2, 1), (1, 2, 1)]
-            .iter()
-            .map(|&(x, y, z)| g.index(x, y, z) as u32)
-            .collect();
-        want.sort_unstable();
-        assert_eq!(g.take_active(), want);
+        g.mark_cell((8, 15, 16));
+        let blocks = g.take_active();
+        assert_eq!(blocks.len(), 8, "{blocks:?}");
+        assert_eq!(
+            active_cells(&g, &blocks),
+            box_around((8, 15, 16), (24, 24, 24))
+        );
     }
 
     #[test]
-    fn marks_at_the_lattice_edge_stay_inside_and_partial_blocks_count() {
-        let mut g = BlockGrid::new(&lattice(20, 9, 3));
+    fn sources_at_the_lattice_edge_stay_inside_and_masks_add_up() {
+        let n = (20, 9, 3);
+        let mut g = BlockGrid::new(&lattice(n.0, n.1, n.2));
         assert_eq!((g.nbx, g.nby, g.nbz), (3, 2, 1));
         g.mark_cell((0, 0, 0));
-        assert_eq!(g.take_active(), vec![0]);
-        // x = 19 is inside its (partial) block; y = 8 is the first cell of block row 1.
         g.mark_cell((19, 8, 2));
-        assert_eq!(
-            g.take_active(),
-            vec![g.index(2, 0, 0) as u32, g.index(2, 1, 0) as u32]
-        );
+        let blocks = g.take_active();
+        let mut want = box_around((0, 0, 0), n);
+        want.extend(box_around((19, 8, 2), n));
+        want.sort_unstable();
+        // The second box reaches x = 20 (inside block 2, outside the lattice): cells past
+        // the lattice are kept in the mask and skipped by the solver (they hold no voxel).
+        let got: Vec<_> = active_cells(&g, &blocks)
+            .into_iter()
+            .filter(|&(x, y, z)| x < n.0 && y < n.1 && z < n.2)
+            .collect();
+        assert_eq!(got, want);
         g.mark_all();
         assert_eq!(g.take_active().len(), g.len());
+        assert!(g.take_active().is_empty());
     }
 }

@@ -24,7 +24,7 @@
 
 use rayon::prelude::*;
 
-use crate::blocks::{BlockGrid, BLOCK};
+use crate::blocks::{BlockGrid, CellMask, BLOCK};
 use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::MechanicsParams;
@@ -422,16 +422,16 @@ unsafe impl<T> Sync for Shared<T> {}
 /// What one block's sweep produced.
 #[derive(Default)]
 struct BlockOut {
-    /// Marks for the next sweep (see [`crate::blocks`]).
-    mask: u32,
     /// Voxels updated for the first time this step, with their start positions.
     touched: Vec<(u32, [f32; 3])>,
     /// Voxels of rigid bricks met in the block (relaxed with their brick).
     rigid: Vec<u32>,
     /// Voxels whose update was not finite (left where they were).
     bad: Vec<u32>,
-    /// Voxels that moved by more than the tolerance (kept only in the last sweep).
-    moved: Vec<u32>,
+    /// Cells whose voxel moved by more than the tolerance: sources of the next sweep.
+    moved: CellMask,
+    /// Those voxels (kept only in the last sweep).
+    moved_ids: Vec<u32>,
     updates: u64,
     evals: u64,
 }
@@ -713,10 +713,10 @@ impl Kernel<'_> {
         out
     }
 
-    /// Updates, in place, the movable voxels of block `b`: a Gauss–Seidel sweep over the
-    /// block, parity colour by parity colour, each in lattice order, on a cell-indexed copy of
-    /// the block and its halo ([`Kernel::fill`]); new positions go to the copy and to the
-    /// voxels.
+    /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
+    /// sweep over the block, parity colour by parity colour, each in lattice order, on a
+    /// cell-indexed copy of the block and its halo ([`Kernel::fill`]); new positions go to the
+    /// copy and to the voxels.
     fn sweep_block(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         let l = self.lattice;
         self.fill(b, buf);
@@ -728,6 +728,7 @@ impl Kernel<'_> {
             (z0 + BLOCK).min(l.nk()),
         );
         let simd = cfg!(target_arch = "x86_64") && !self.wide_pieces;
+        let cells = self.blocks.cells(b);
         let mut out = BlockOut::default();
         const ROWS: usize = BLOCK / 2;
         for colour in 0..8 {
@@ -741,7 +742,11 @@ impl Kernel<'_> {
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
                     let base = LOCAL * (iy - y0 + 1 + LOCAL * (kz - z0 + 1)) + 1 + cx;
                     let mut movable = 0u32;
+                    let row_cells = cells[kz - z0] >> (BLOCK * (iy - y0));
                     for lane in 0..lanes_in_row {
+                        if row_cells >> (cx + 2 * lane) & 1 == 0 {
+                            continue;
+                        }
                         let li = base + 2 * lane;
                         let kv = buf.key[li];
                         if kv & (KEY_GONE | KEY_STILL | KEY_RIGID) != 0 {
@@ -836,9 +841,9 @@ impl Kernel<'_> {
                             *self.pos.0.add(v) = p;
                         }
                         if n > self.tol {
-                            out.mask |= self.blocks.near_mask((ix, iy, kz));
+                            out.moved[kz - z0] |= 1 << (ix - x0 + BLOCK * (iy - y0));
                             if keep_moved {
-                                out.moved.push(v as u32);
+                                out.moved_ids.push(v as u32);
                             }
                         }
                     }
@@ -1015,7 +1020,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     .collect()
             };
             for (&b, o) in blocks.iter().zip(outs) {
-                grid.mark(b as usize, o.mask);
+                grid.mark_sources(b as usize, &o.moved);
                 updates += o.updates;
                 evals += o.evals;
                 for (v, p) in o.touched {
@@ -1026,7 +1031,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     solver.report_nonfinite("springs", ctx.step, v);
                 }
                 rigid_voxels.extend_from_slice(&o.rigid);
-                residual.extend_from_slice(&o.moved);
+                residual.extend_from_slice(&o.moved_ids);
             }
         }
         // Rigid bricks (crate::rigid) are relaxed whole after the sweep.
@@ -1112,7 +1117,9 @@ mod tests {
     fn random_local(seed: u64, h: f32) -> Local {
         let mut s = seed;
         let mut next = move || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 33) as u32
         };
         let mut buf = Local::new();
