@@ -12,6 +12,8 @@
 //!
 //! A block's mask is 8 words, one per z-plane of the block, bit `lx + 8·ly`.
 
+use rayon::prelude::*;
+
 use crate::lattice::Lattice;
 
 /// Cells per block edge.
@@ -181,65 +183,83 @@ impl BlockGrid {
             self.active = (0..self.len() as u32).collect();
             return self.active.clone();
         }
-        for &b in &dirty {
-            let b = b as usize;
-            let src = std::mem::replace(&mut self.src[b], [0; BLOCK]);
-            // The sources dilated by one cell, in a frame of the block and its halo: row
-            // (fy, fz) holds bits fx = 0..10 (fx = lx + 1).
-            let mut frame = [0u16; FRAME * FRAME];
-            for (lz, &word) in src.iter().enumerate() {
-                for ly in 0..BLOCK {
-                    let row = ((word >> (BLOCK * ly)) & 0xFF) as u16;
-                    if row == 0 {
-                        continue;
-                    }
-                    let r = row << 1;
-                    let r = r | (r << 1) | (r >> 1);
-                    for fz in lz..lz + 3 {
-                        for fy in ly..ly + 3 {
-                            frame[fy + FRAME * fz] |= r;
-                        }
-                    }
-                }
-            }
-            // Split the frame among the 27 blocks it overlaps: along each axis the frame's
-            // first cell is the last of the block before, its last the first of the block after.
-            let (bx, by, bz) = self.coords(b);
-            let part = |d: usize| match d {
-                0 => (0usize, 1usize, BLOCK - 1),
-                1 => (1, BLOCK, 0),
-                _ => (FRAME - 1, 1, 0),
-            };
-            for dz in 0..3 {
-                let (fz0, nz, tz0) = part(dz);
-                for dy in 0..3 {
-                    let (fy0, ny, ty0) = part(dy);
-                    for dx in 0..3 {
-                        let (fx0, nx, tx0) = part(dx);
-                        let xmask = (1u16 << nx) - 1;
-                        let mut m: CellMask = [0; BLOCK];
-                        for z in 0..nz {
-                            for y in 0..ny {
-                                let bits = (frame[fy0 + y + FRAME * (fz0 + z)] >> fx0) & xmask;
-                                m[tz0 + z] |= (bits as u64) << (tx0 + BLOCK * (ty0 + y));
-                            }
-                        }
-                        self.activate(
-                            (
-                                bx as isize + dx as isize - 1,
-                                by as isize + dy as isize - 1,
-                                bz as isize + dz as isize - 1,
-                            ),
-                            &m,
-                        );
-                    }
-                }
+        // Dilation in parallel (a pure function of each block's sources), activation in
+        // order; ORs commute and the list is sorted, so the result is the same either way.
+        let src = &self.src;
+        let parts: Vec<(u32, [CellMask; 27])> = dirty
+            .par_iter()
+            .with_min_len(16)
+            .map(|&b| (b, dilate(&src[b as usize])))
+            .collect();
+        for (b, masks) in parts {
+            self.src[b as usize] = [0; BLOCK];
+            let (bx, by, bz) = self.coords(b as usize);
+            for (i, m) in masks.iter().enumerate() {
+                let (dx, dy, dz) = (i % 3, (i / 3) % 3, i / 9);
+                self.activate(
+                    (
+                        bx as isize + dx as isize - 1,
+                        by as isize + dy as isize - 1,
+                        bz as isize + dz as isize - 1,
+                    ),
+                    m,
+                );
             }
         }
         let mut out = self.active.clone();
         out.sort_unstable();
         out
     }
+}
+
+/// The cells within one cell (3×3×3) of the sources `src` of a block, split among the 27
+/// blocks around it (index `dx + 3·dy + 9·dz`, each d = 0, 1, 2 for the block before, the
+/// block itself, the block after).
+fn dilate(src: &CellMask) -> [CellMask; 27] {
+    // The dilation in a frame of the block and its halo: row (fy, fz) holds bits fx = 0..10
+    // (fx = lx + 1).
+    let mut frame = [0u16; FRAME * FRAME];
+    for (lz, &word) in src.iter().enumerate() {
+        for ly in 0..BLOCK {
+            let row = ((word >> (BLOCK * ly)) & 0xFF) as u16;
+            if row == 0 {
+                continue;
+            }
+            let r = row << 1;
+            let r = r | (r << 1) | (r >> 1);
+            for fz in lz..lz + 3 {
+                for fy in ly..ly + 3 {
+                    frame[fy + FRAME * fz] |= r;
+                }
+            }
+        }
+    }
+    // Along each axis the frame's first cell is the last of the block before, its last the
+    // first of the block after.
+    let part = |d: usize| match d {
+        0 => (0usize, 1usize, BLOCK - 1),
+        1 => (1, BLOCK, 0),
+        _ => (FRAME - 1, 1, 0),
+    };
+    let mut out = [[0u64; BLOCK]; 27];
+    for dz in 0..3 {
+        let (fz0, nz, tz0) = part(dz);
+        for dy in 0..3 {
+            let (fy0, ny, ty0) = part(dy);
+            for dx in 0..3 {
+                let (fx0, nx, tx0) = part(dx);
+                let xmask = (1u16 << nx) - 1;
+                let m = &mut out[dx + 3 * dy + 9 * dz];
+                for z in 0..nz {
+                    for y in 0..ny {
+                        let bits = (frame[fy0 + y + FRAME * (fz0 + z)] >> fx0) & xmask;
+                        m[tz0 + z] |= (bits as u64) << (tx0 + BLOCK * (ty0 + y));
+                    }
+                }
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]

@@ -419,6 +419,17 @@ struct Shared<T>(*mut T);
 unsafe impl<T> Send for Shared<T> {}
 unsafe impl<T> Sync for Shared<T> {}
 
+impl<T> Shared<T> {
+    /// Pointer to element `i` (a method, so closures capture the whole `Shared`).
+    ///
+    /// # Safety
+    /// `i` must be in bounds of the vector the pointer came from.
+    #[inline(always)]
+    unsafe fn at(&self, i: usize) -> *mut T {
+        self.0.add(i)
+    }
+}
+
 /// What one block's sweep produced.
 #[derive(Default)]
 struct BlockOut {
@@ -1069,21 +1080,36 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     solver.blocks = Some(grid);
 
     // Velocities: the displacement over the step for updated voxels, zero for the rest.
+    // Each voxel is written once (`prev` and `touched` hold distinct voxels, and a voxel of
+    // `prev` is written only when it is not in `touched`), so the writes run in parallel.
     let dt = ctx.dt as f32;
-    for &v in &prev {
-        if solver.touch[v as usize] != step_stamp {
-            voxels.vel[v as usize] = [0.0; 3];
-        }
-    }
-    for (i, &v) in touched.iter().enumerate() {
-        let (a, b) = (solver.touched_start[i], voxels.pos[v as usize]);
-        voxels.vel[v as usize] = [(b[0] - a[0]) / dt, (b[1] - a[1]) / dt, (b[2] - a[2]) / dt];
+    {
+        let vel = Shared(voxels.vel.as_mut_ptr());
+        let (touch, pos, start) = (&solver.touch, &voxels.pos, &solver.touched_start);
+        prev.par_iter().with_min_len(4096).for_each(|&v| {
+            if touch[v as usize] != step_stamp {
+                // SAFETY: distinct voxels, see above; `vel` is not otherwise accessed here.
+                unsafe { *vel.at(v as usize) = [0.0; 3] };
+            }
+        });
+        touched
+            .par_iter()
+            .zip(start.par_iter())
+            .with_min_len(4096)
+            .for_each(|(&v, a)| {
+                let b = pos[v as usize];
+                // SAFETY: as above.
+                unsafe {
+                    *vel.at(v as usize) =
+                        [(b[0] - a[0]) / dt, (b[1] - a[1]) / dt, (b[2] - a[2]) / dt]
+                };
+            });
     }
     // Keep `touched` ascending for breakage, with the start positions alongside.
     let mut order: Vec<usize> = (0..touched.len()).collect();
     order.par_sort_unstable_by_key(|&i| touched[i]);
-    solver.touched_start = order.iter().map(|&i| solver.touched_start[i]).collect();
-    solver.touched = order.iter().map(|&i| touched[i]).collect();
+    solver.touched_start = order.par_iter().map(|&i| solver.touched_start[i]).collect();
+    solver.touched = order.par_iter().map(|&i| touched[i]).collect();
     solver.prev_touched = prev;
 }
 
