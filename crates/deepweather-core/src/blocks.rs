@@ -109,11 +109,6 @@ impl BlockGrid {
         &self.cells[b]
     }
 
-    /// All active-cell masks, indexed by block.
-    pub fn all_cells(&self) -> &[CellMask] {
-        &self.cells
-    }
-
     /// Marks the cell `(ix, iy, kz)` as a source.
     #[inline]
     pub fn mark_cell(&mut self, (ix, iy, kz): (usize, usize, usize)) {

@@ -556,15 +556,13 @@ impl Kernel<'_> {
             let intact = (sv >> k) & (buf.springs[j] >> (k ^ 1)) & 1 != 0;
             let rest = self.half_rest[k] * (rv + buf.rs[j]);
             let kk = self.stiffness(kv, kw, v, buf.id[j] as usize);
-            let d = [buf.px[j] - x0, buf.py[j] - x1, buf.pz[j] - x2];
-            let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            if !intact && len >= rest {
+            let y = [buf.px[j], buf.py[j], buf.pz[j]];
+            let Some(fk) = pair_force([x0, x1, x2], y, rest, kk, intact) else {
                 continue;
-            }
-            let sc = kk * (len - rest) / len;
-            f[0] += sc * d[0];
-            f[1] += sc * d[1];
-            f[2] += sc * d[2];
+            };
+            f[0] += fk[0];
+            f[1] += fk[1];
+            f[2] += fk[2];
             ksum += kk;
             evals += 1;
         }
@@ -982,10 +980,6 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let mut sweeps = 0;
     let mut updates = 0u64;
     let mut evals = 0u64;
-    let mut mass = [0.0f32; MATERIAL_COUNT];
-    for (m, p) in mass.iter_mut().zip(&pairs.mass) {
-        *m = *p;
-    }
     let mut half_rest = [0.0f32; NEIGHBOURS];
     for (k, r) in half_rest.iter_mut().enumerate() {
         *r = rest_factor(k) * h * 0.5;
@@ -1015,7 +1009,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     pos: Shared(voxels.pos.as_mut_ptr()),
                     touch: Shared(solver.touch.as_mut_ptr()),
                     stiff: &stiff,
-                    mass,
+                    mass: pairs.mass,
                     half_rest,
                     wide_pieces,
                     damage: pairs.damage,
