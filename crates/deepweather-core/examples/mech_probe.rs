@@ -5,7 +5,49 @@
 //! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--set KEY=VALUE ...]`
 
 use deepweather_core::material::MaterialId;
+use deepweather_core::springs::{contact, movable, spring_force, strides};
+use deepweather_core::voxel::FALLEN;
 use deepweather_core::{preset, Scene, Simulation};
+use rayon::prelude::*;
+
+/// A measure of how far the state is from equilibrium, independent of the solver: per movable
+/// voxel, |Σ f + m·g| / Σ k (the length of a Jacobi step), as (voxels above `tol`, the sum).
+fn unbalance(sim: &Simulation, tol: f32) -> (usize, f64) {
+    let st = &sim.state;
+    let (l, v) = (&st.lattice, &st.voxels);
+    let Some(pairs) = st.solver.pairs.as_ref() else {
+        return (0, 0.0);
+    };
+    let stride = strides(l);
+    let h = l.h as f32;
+    let g = sim.scene.mechanics.gravity_m_s2 as f32;
+    (0..v.len())
+        .into_par_iter()
+        .filter(|&i| movable(v, i))
+        .map(|i| {
+            let c = v.cell[i] as usize;
+            let mut f = [0.0f32, -pairs.mass[v.material[i] as usize] * g, 0.0];
+            let mut ks = 0.0f32;
+            for k in 0..18 {
+                let Some(w) = contact(l, v, &stride, c, l.coords(c), k) else {
+                    continue;
+                };
+                if v.flags[w] & FALLEN != 0 {
+                    continue;
+                }
+                if let Some((fk, kk)) = spring_force(v, pairs, &st.solver.rest_scale, h, i, w, k) {
+                    f = [f[0] + fk[0], f[1] + fk[1], f[2] + fk[2]];
+                    ks += kk;
+                }
+            }
+            if ks <= 0.0 {
+                return (0, 0.0);
+            }
+            let d = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt() / ks;
+            ((d > tol) as usize, d as f64)
+        })
+        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+}
 
 fn wet(sim: &mut Simulation) {
     let v = &sim.state.voxels;
@@ -43,8 +85,9 @@ fn main() {
         let sv = &sim.state.solver;
         let st = sim.stats();
         let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
+        let (n_off, sum_off) = unbalance(&sim, 1.07e-7);
         println!(
-            "step {step:4} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
+            "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
             sim.times.last[3].as_secs_f64() * 1e3,
             sim.times.last[4].as_secs_f64() * 1e3,
             sim.times.last[5].as_secs_f64() * 1e3,
@@ -58,5 +101,6 @@ fn main() {
             g("fallen_voxels"),
             g("max_displacement_m"),
         );
+        let _ = std::io::Write::flush(&mut std::io::stdout());
     }
 }

@@ -463,11 +463,11 @@ struct Kernel<'a> {
     /// Rest length per direction over the sum of the ends' rest scales: rest_factor·h/2.
     half_rest: [f32; NEIGHBOURS],
     wide_pieces: bool,
-    /// Factor on k at frost-damaged voxels.
-    damage: f32,
     g: f32,
     tol: f32,
     step_stamp: u32,
+    /// Whether the CPU has AVX-512 VL ([`Kernel::sweep_block_wide`]).
+    wide_isa: bool,
 }
 
 impl Kernel<'_> {
@@ -529,6 +529,7 @@ impl Kernel<'_> {
                     buf.py[li] = p[1];
                     buf.pz[li] = p[2];
                     buf.rs[li] = self.rest_scale[v];
+                    buf.kself[li] = self.stiff.same[(kv & 0x1F) as usize];
                 }
             }
         }
@@ -536,7 +537,7 @@ impl Kernel<'_> {
 
     /// One update of the voxel at local cell `li` of `buf`: its new position, the update's
     /// length and the forces evaluated (as [`spring_force`]). The portable kernel; see
-    /// [`Kernel::relax4`] for the one x86-64 runs.
+    /// [`Kernel::relax_rows`] for the one x86-64 runs.
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
     fn relax(&self, buf: &Local, li: usize) -> ([f32; 3], f32, u32) {
@@ -610,9 +611,7 @@ impl Kernel<'_> {
         let (kp, sp) = (buf.key.as_ptr(), buf.springs.as_ptr());
         let gone = _mm_set1_epi32(KEY_GONE as i32);
         let same_bits = _mm_set1_epi32(KEY_SAME as i32);
-        let frost = _mm_set1_epi32(KEY_FROST as i32);
-        let one = _mm_set1_ps(1.0);
-        let damage = _mm_set1_ps(self.damage);
+        let ks = buf.kself.as_ptr();
         let mut x0 = [_mm_setzero_ps(); R];
         let mut x1 = [_mm_setzero_ps(); R];
         let mut x2 = [_mm_setzero_ps(); R];
@@ -624,7 +623,7 @@ impl Kernel<'_> {
         let mut f1 = [_mm_setzero_ps(); R];
         let mut f2 = [_mm_setzero_ps(); R];
         let mut ksum = [_mm_setzero_ps(); R];
-        let mut evals = [[0u32; 4]; R];
+        let mut evals = [zero; R];
         for r in 0..R {
             let b = bases[r];
             x0[r] = ld(px, b);
@@ -633,7 +632,7 @@ impl Kernel<'_> {
             rv[r] = ld(rs, b);
             kv[r] = ldi(kp, b);
             sv[r] = ldi(sp, b);
-            kself[r] = ld(buf.kself.as_ptr(), b);
+            kself[r] = ld(ks, b);
             f1[r] = ld(buf.wy.as_ptr(), b);
         }
         for k in 0..NEIGHBOURS {
@@ -650,16 +649,12 @@ impl Kernel<'_> {
                     _mm_cmpeq_epi32(_mm_and_si128(sw, bw), bw),
                 );
                 let rest = _mm_mul_ps(hr, _mm_add_ps(rv[r], ld(rs, j)));
-                // Stiffness: k_same (times the damage factor when either end is frost
-                // damaged) within one material and piece, the interface table otherwise.
+                // Stiffness: within one material and piece, k_same of the material, damaged
+                // when either end is (the smaller of the ends' k_same, as the damage factor
+                // is ≤ 1); the interface table otherwise.
                 let same =
                     _mm_cmpeq_epi32(_mm_and_si128(_mm_xor_si128(kv[r], kw), same_bits), zero);
-                let sound = _mm_castsi128_ps(_mm_cmpeq_epi32(
-                    _mm_and_si128(_mm_or_si128(kv[r], kw), frost),
-                    zero,
-                ));
-                let factor = _mm_or_ps(_mm_and_ps(sound, one), _mm_andnot_ps(sound, damage));
-                let mut kk = _mm_mul_ps(kself[r], factor);
+                let mut kk = _mm_min_ps(kself[r], ld(ks, j));
                 let im = _mm_movemask_ps(_mm_castsi128_ps(_mm_andnot_si128(same, valid)));
                 if im != 0 {
                     let (mut ka, mut kb, mut kl) = ([0u32; 4], [0u32; 4], [0.0f32; 4]);
@@ -685,10 +680,8 @@ impl Kernel<'_> {
                     _mm_castsi128_ps(valid),
                     _mm_or_ps(_mm_castsi128_ps(intact), _mm_cmplt_ps(len, rest)),
                 );
-                let cm = _mm_movemask_ps(carries) as u32;
-                for l in 0..4 {
-                    evals[r][l] += (cm >> l) & 1;
-                }
+                // A carrying lane is all ones, −1 as an integer.
+                evals[r] = _mm_sub_epi32(evals[r], _mm_castps_si128(carries));
                 let sc = _mm_and_ps(
                     carries,
                     _mm_div_ps(_mm_mul_ps(kk, _mm_sub_ps(len, rest)), len),
@@ -717,7 +710,7 @@ impl Kernel<'_> {
             _mm_storeu_ps(out[r].p[1].as_mut_ptr(), keep(x1[r], dx1));
             _mm_storeu_ps(out[r].p[2].as_mut_ptr(), keep(x2[r], dx2));
             _mm_storeu_ps(out[r].n.as_mut_ptr(), n);
-            out[r].evals = evals[r];
+            _mm_storeu_si128(out[r].evals.as_mut_ptr() as *mut __m128i, evals[r]);
         }
         out
     }
@@ -727,6 +720,24 @@ impl Kernel<'_> {
     /// cell-indexed copy of the block and its halo ([`Kernel::fill`]); new positions go to the
     /// copy and to the voxels.
     fn sweep_block(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
+        #[cfg(target_arch = "x86_64")]
+        if self.wide_isa {
+            // SAFETY: the features were detected at run time.
+            return unsafe { self.sweep_block_wide(b, keep_moved, buf) };
+        }
+        self.sweep_block_with(b, keep_moved, buf)
+    }
+
+    /// [`Kernel::sweep_block_with`] compiled for AVX-512 (VL): the same SSE2 operations in
+    /// VEX/EVEX form, with 32 vector registers, so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    unsafe fn sweep_block_wide(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
+        self.sweep_block_with(b, keep_moved, buf)
+    }
+
+    #[inline(always)]
+    fn sweep_block_with(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         let l = self.lattice;
         self.fill(b, buf);
         let (bx, by, bz) = self.blocks.coords(b);
@@ -768,7 +779,6 @@ impl Kernel<'_> {
                         // Gravity and k_same, needed only where a voxel is updated.
                         let v = buf.id[li] as usize;
                         buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
-                        buf.kself[li] = self.stiff.same[(kv & KEY_MAT) as usize];
                     }
                     if movable != 0 {
                         rows[nrows] = (iy, base, movable);
@@ -952,6 +962,12 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
+    #[cfg(target_arch = "x86_64")]
+    let wide_isa = is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512vl")
+        && is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    let wide_isa = false;
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let stiff = Stiffness::new(&pairs);
 
@@ -1012,10 +1028,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     mass: pairs.mass,
                     half_rest,
                     wide_pieces,
-                    damage: pairs.damage,
                     g,
                     tol,
                     step_stamp,
+                    wide_isa,
                 };
                 blocks
                     .par_iter()
@@ -1166,9 +1182,19 @@ mod tests {
         buf
     }
 
+    /// The SSE2 kernel as [`Kernel::sweep_block_wide`] compiles it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4]) -> [Lanes; 4] {
+        kern.relax_rows::<4>(buf, bases)
+    }
+
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn the_vector_kernel_gives_the_bits_of_the_scalar_one() {
+        let wide = is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx2");
         let h = 0.01f32;
         let materials = MaterialTable::default();
         let pairs = PairTable::new(&materials, &MechanicsParams::default(), h as f64);
@@ -1193,16 +1219,16 @@ mod tests {
             mass: pairs.mass,
             half_rest,
             wide_pieces: false,
-            damage: pairs.damage,
             g: 9.81,
             tol: 1e-9,
             step_stamp: 1,
+            wide_isa: false,
         };
         let mut compared = 0;
         for seed in 0..20 {
             let mut buf = random_local(seed, h);
             for li in 0..LOCAL * LOCAL * LOCAL {
-                buf.kself[li] = stiff.same[(buf.key[li] & KEY_MAT) as usize];
+                buf.kself[li] = stiff.same[(buf.key[li] & 0x1F) as usize];
             }
             for lz in 1..=BLOCK {
                 for cx in 0..2 {
@@ -1210,6 +1236,18 @@ mod tests {
                         std::array::from_fn(|r| LOCAL * (1 + 2 * r + LOCAL * lz) + 1 + cx);
                     // SAFETY: the bases are inner cells of the padded buffer.
                     let rows = unsafe { kern.relax_rows::<4>(&buf, bases) };
+                    if wide {
+                        // SAFETY: as above, and the features were detected.
+                        let w = unsafe { rows_wide(&kern, &buf, bases) };
+                        for r in 0..4 {
+                            assert_eq!(
+                                w[r].p.map(|a| a.map(f32::to_bits)),
+                                rows[r].p.map(|a| a.map(f32::to_bits))
+                            );
+                            assert_eq!(w[r].n.map(f32::to_bits), rows[r].n.map(f32::to_bits));
+                            assert_eq!(w[r].evals, rows[r].evals);
+                        }
+                    }
                     for (r, &base) in bases.iter().enumerate() {
                         for lane in 0..4 {
                             let li = base + 2 * lane;

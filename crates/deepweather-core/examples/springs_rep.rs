@@ -1,0 +1,59 @@
+//! The springs stage repeated on one state: the bench scenario (iron, rust and pipe cavities
+//! held saturated) is run for WARMUP steps and the stages before the springs of the next
+//! step, then the springs stage runs REPS times, each on a fresh copy of that state. Prints
+//! the fastest and the median time and the work done, which is the same every time: an A/B
+//! measure of the solver kernel that the machine's noise affects less than a full run.
+//!
+//! `cargo run --release --example springs_rep -- [PRESET] [WARMUP] [REPS]`
+
+use deepweather_core::material::MaterialId;
+use deepweather_core::{preset, Scene, Simulation};
+
+fn wet(sim: &mut Simulation) {
+    let v = &sim.state.voxels;
+    let mut s = v.saturation.clone();
+    for (i, x) in s.iter_mut().enumerate() {
+        let m = v.material[i];
+        if m == MaterialId::Iron as u8
+            || m == MaterialId::Rust as u8
+            || m == MaterialId::Space as u8
+        {
+            *x = 1.0;
+        }
+    }
+    sim.set_saturation(&s).unwrap();
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let name = args.get(1).cloned().unwrap_or("standard-wall".into());
+    let warmup: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
+    let reps: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(15);
+    let scene = Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap();
+    let mut sim = Simulation::new(scene, 0).unwrap();
+    for _ in 0..warmup {
+        wet(&mut sim);
+        sim.step();
+    }
+    wet(&mut sim);
+    for stage in 0..3 {
+        sim.run_stage(stage);
+    }
+    let base = sim.state.clone();
+    let mut times = Vec::new();
+    for _ in 0..reps {
+        sim.state = base.clone();
+        times.push(sim.run_stage(3).as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    let sv = &sim.state.solver;
+    println!(
+        "springs min {:.1} ms median {:.1} ms updates {} evals {} residual {} ({} reps)",
+        times[0],
+        times[reps / 2],
+        sv.last_updates,
+        sv.last_spring_evals,
+        sv.residual.len(),
+        reps
+    );
+}
