@@ -50,6 +50,22 @@ pub fn rest_factor(k: usize) -> f32 {
     }
 }
 
+/// `x.floor()` without the call into libm that x86-64's baseline (no SSE4.1 `roundsd`)
+/// makes of it: the same value for NaN and every `x` below 2⁶³ in magnitude (−0 aside, which
+/// compares equal); ±∞ and larger values saturate at ±2⁶³, on the same side of every lattice
+/// bound.
+#[inline(always)]
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else if x.is_nan() {
+        x
+    } else {
+        t
+    }
+}
+
 /// The occupancy grid and its geometry.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Lattice {
@@ -147,9 +163,9 @@ impl Lattice {
     /// The cell containing patch point `p`, if inside the lattice.
     #[inline]
     pub fn cell_at(&self, p: [f64; 3]) -> Option<usize> {
-        let fx = (p[0] / self.h).floor();
-        let fy = (p[1] / self.h).floor();
-        let fz = (p[2] / self.h).floor() + self.margin as f64;
+        let fx = floor(p[0] / self.h);
+        let fy = floor(p[1] / self.h);
+        let fz = floor(p[2] / self.h) + self.margin as f64;
         if fx < 0.0
             || fy < 0.0
             || fz < 0.0
@@ -160,5 +176,36 @@ impl Lattice {
             return None;
         }
         Some(self.index(fx as usize, fy as usize, fz as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_agrees_with_the_library_one() {
+        let mut x = 1.0e-3f64;
+        let mut n = 0;
+        while x < 1.0e17 {
+            for y in [
+                x,
+                x.next_up(),
+                x.next_down(),
+                x.trunc(),
+                x.trunc().next_down(),
+            ] {
+                for z in [y, -y] {
+                    assert_eq!(floor(z), z.floor(), "{z}");
+                }
+            }
+            x = x * 1.37 + 0.113;
+            n += 1;
+        }
+        assert!(n > 100, "{n}");
+        assert!(floor(f64::NAN).is_nan());
+        assert!(floor(f64::INFINITY) >= 9e18 && floor(f64::NEG_INFINITY) <= -9e18);
+        assert_eq!(floor(-0.5), -1.0);
+        assert_eq!(floor(2.0), 2.0);
     }
 }

@@ -453,6 +453,8 @@ struct Walk<'a> {
     cap_l: [f64; MATERIAL_COUNT],
     tries: [f64; MATERIAL_COUNT],
     dt: f64,
+    /// Cells below this index (the planes in front of the frontmost voxel) are all empty.
+    clear_below: usize,
 }
 
 impl Walk<'_> {
@@ -568,11 +570,32 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         cap_l,
         tries,
         dt: ctx.dt,
+        clear_below: clear_planes(lattice) * lattice.nx * lattice.ny,
     };
+    // The first stretch of flight of each particle in flight reads only the geometry, so
+    // all of them fly in parallel; the walk that follows changes saturations, which later
+    // particles read, and runs in particle order.
+    let first: Vec<Option<(Flier, Flight)>> = (0..particles.len())
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|i| {
+            if particles.flags[i] & (STUCK | WALKING) != 0 {
+                return None;
+            }
+            let mut f = Flier {
+                p: particles.pos[i].map(|x| x as f64),
+                v: particles.vel[i].map(|x| x as f64),
+                time_left: walk.dt,
+                flights: 0,
+            };
+            let end = fly(&walk, &mut f);
+            Some((f, end))
+        })
+        .collect();
     let sat = &mut voxels.saturation;
     let mut keep = vec![true; particles.len()];
     let mut counters = moisture.counters;
-    for i in 0..particles.len() {
+    for (i, first) in first.into_iter().enumerate() {
         if particles.flags[i] & STUCK != 0 {
             continue;
         }
@@ -582,6 +605,7 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             &walk,
             particles,
             i,
+            first,
             sat,
             &mut water.carry_l,
             &mut rng,
@@ -605,12 +629,70 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     particles.retain(&keep);
 }
 
+/// A particle in free flight: position and velocity (m, m/s, patch coordinates), the time
+/// left in this step (s) and the substeps flown in it.
+#[derive(Clone, Copy, Debug)]
+struct Flier {
+    p: [f64; 3],
+    v: [f64; 3],
+    time_left: f64,
+    flights: u32,
+}
+
+/// How a stretch of free flight ended.
+#[derive(Clone, Copy, Debug)]
+enum Flight {
+    /// Out of this step's time or substeps: still in flight.
+    Paused,
+    /// Out of the lattice.
+    Left,
+    /// Into `cell`, held by voxel `vox`, from `prev`.
+    Hit {
+        cell: usize,
+        vox: usize,
+        prev: [f64; 3],
+    },
+}
+
+/// Flies `f` through empty cells, substep by substep (semi-implicit Euler under gravity, at
+/// most 0.3 h per substep), until it enters a voxel's cell, leaves the lattice or runs out
+/// of the step. Reads only the geometry, so particles fly independently of one another.
+fn fly(walk: &Walk, f: &mut Flier) -> Flight {
+    let h = walk.lat.h;
+    loop {
+        if f.time_left <= 0.0 || f.flights >= MAX_FLIGHT_SUBSTEPS {
+            return Flight::Paused;
+        }
+        f.flights += 1;
+        let v = &mut f.v;
+        let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(0.05);
+        let dtau = (0.3 * h / speed).min(f.time_left);
+        f.time_left -= dtau;
+        v[1] -= GRAVITY_M_S2 * dtau;
+        let prev = f.p;
+        for (x, &vk) in f.p.iter_mut().zip(v.iter()) {
+            *x += vk * dtau;
+        }
+        let Some(cell) = walk.lat.cell_at(f.p) else {
+            return Flight::Left;
+        };
+        if cell < walk.clear_below {
+            continue;
+        }
+        if let Some(vox) = walk.voxel_at(cell) {
+            return Flight::Hit { cell, vox, prev };
+        }
+    }
+}
+
 /// Moves particle `i` for one step: free flight and walk, until it is absorbed, runs off,
 /// drains, or runs out of this step's budget.
+#[allow(clippy::too_many_arguments)]
 fn advance(
     walk: &Walk,
     ps: &mut ParticleSet,
     i: usize,
+    mut first: Option<(Flier, Flight)>,
     sat: &mut [f32],
     carry: &mut f64,
     rng: &mut Rng,
@@ -623,51 +705,54 @@ fn advance(
     let mut hops = 0u32;
     loop {
         if ps.flags[i] & WALKING == 0 {
-            // Free flight through empty cells (semi-implicit Euler under gravity).
-            let mut p = ps.pos[i].map(|x| x as f64);
-            let mut v = ps.vel[i].map(|x| x as f64);
+            // Free flight through empty cells (semi-implicit Euler under gravity), from its
+            // state, or from where the parallel pass ([`run_particles`]) already flew it.
+            let mut fl = Flier {
+                p: ps.pos[i].map(|x| x as f64),
+                v: ps.vel[i].map(|x| x as f64),
+                time_left,
+                flights,
+            };
             let landed = loop {
-                if time_left <= 0.0 || flights >= MAX_FLIGHT_SUBSTEPS {
-                    ps.pos[i] = p.map(|x| x as f32);
-                    ps.vel[i] = v.map(|x| x as f32);
-                    counters.flight_substeps += flights as u64;
-                    return Fate::Alive;
-                }
-                flights += 1;
-                let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(0.05);
-                let dtau = (0.3 * h / speed).min(time_left);
-                time_left -= dtau;
-                v[1] -= GRAVITY_M_S2 * dtau;
-                let prev = p;
-                for k in 0..3 {
-                    p[k] += v[k] * dtau;
-                }
-                let Some(cell) = lat.cell_at(p) else {
-                    counters.flight_substeps += flights as u64;
-                    // In front of the face: run-off; behind it: drainage out of the patch.
-                    return if p[2] < 0.0 {
-                        Fate::RunOff
-                    } else {
-                        Fate::Drained
-                    };
+                let end = match first.take() {
+                    Some((f, end)) => {
+                        fl = f;
+                        end
+                    }
+                    None => fly(walk, &mut fl),
                 };
-                let Some(vox) = walk.voxel_at(cell) else {
-                    continue;
+                let (cell, vox, prev) = match end {
+                    Flight::Paused => {
+                        ps.pos[i] = fl.p.map(|x| x as f32);
+                        ps.vel[i] = fl.v.map(|x| x as f32);
+                        counters.flight_substeps += fl.flights as u64;
+                        return Fate::Alive;
+                    }
+                    Flight::Left => {
+                        counters.flight_substeps += fl.flights as u64;
+                        // In front of the face: run-off; behind it: drainage out of the patch.
+                        return if fl.p[2] < 0.0 {
+                            Fate::RunOff
+                        } else {
+                            Fate::Drained
+                        };
+                    }
+                    Flight::Hit { cell, vox, prev } => (cell, vox, prev),
                 };
                 let m = walk.material[vox] as usize;
                 let mp = &walk.params[m];
                 let entered = ps.flags[i] & ENTERED != 0;
                 if !mp.porous {
                     if !entered {
-                        counters.flight_substeps += flights as u64;
+                        counters.flight_substeps += fl.flights as u64;
                         return Fate::RunOff;
                     }
                     // Inside a crack: slide down along the obstacle.
-                    p = prev;
-                    if !slide(walk, &mut p, &mut v) {
+                    fl.p = prev;
+                    if !slide(walk, &mut fl.p, &mut fl.v) {
                         ps.flags[i] |= STUCK;
-                        ps.pos[i] = p.map(|x| x as f32);
-                        counters.flight_substeps += flights as u64;
+                        ps.pos[i] = fl.p.map(|x| x as f32);
+                        counters.flight_substeps += fl.flights as u64;
                         return Fate::Alive;
                     }
                     continue;
@@ -675,7 +760,7 @@ fn advance(
                 // Landing on a porous surface: ponded intake gives it `tries` entries.
                 let n = stochastic_round(walk.tries[m], rng);
                 if n == 0 && !entered {
-                    counters.flight_substeps += flights as u64;
+                    counters.flight_substeps += fl.flights as u64;
                     return Fate::RunOff;
                 }
                 let n = n.max(1);
@@ -686,15 +771,15 @@ fn advance(
                         let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
                         ps.water_l[i] = left;
                         if left <= 0.0 {
-                            counters.flight_substeps += flights as u64;
+                            counters.flight_substeps += fl.flights as u64;
                             return Fate::Absorbed;
                         }
                     }
-                    p = prev;
-                    if !slide(walk, &mut p, &mut v) {
+                    fl.p = prev;
+                    if !slide(walk, &mut fl.p, &mut fl.v) {
                         ps.flags[i] |= STUCK;
-                        ps.pos[i] = p.map(|x| x as f32);
-                        counters.flight_substeps += flights as u64;
+                        ps.pos[i] = fl.p.map(|x| x as f32);
+                        counters.flight_substeps += fl.flights as u64;
                         return Fate::Alive;
                     }
                     continue;
@@ -702,6 +787,8 @@ fn advance(
                 ps.tries[i] = n - 1;
                 break cell;
             };
+            time_left = fl.time_left;
+            flights = fl.flights;
             counters.flight_substeps += flights as u64;
             ps.flags[i] |= WALKING;
             ps.cell[i] = landed as u32;
@@ -841,6 +928,18 @@ fn advance(
             return Fate::Alive;
         }
     }
+}
+
+/// How many planes of the lattice, from the front, hold no voxel.
+fn clear_planes(lat: &Lattice) -> usize {
+    let plane = lat.nx * lat.ny;
+    (0..lat.nk())
+        .find(|&kz| {
+            lat.occupancy[kz * plane..(kz + 1) * plane]
+                .iter()
+                .any(|&w| w != EMPTY)
+        })
+        .unwrap_or(lat.nk())
 }
 
 /// The 6 face neighbours of `cell` in `lattice::OFFSETS` order (None outside the lattice).
