@@ -508,7 +508,7 @@ impl Kernel<'_> {
                 }
                 let row = l.nx * (iy + l.ny * kz);
                 for lx in 0..LOCAL {
-                    let li = li0 + lx;
+                    let li = li0 + (lx & 1) * HALF + (lx >> 1);
                     let ix = (o[0] + lx).wrapping_sub(1);
                     let v = if ix < n[0] {
                         l.occupancy[row + ix]
@@ -540,7 +540,7 @@ impl Kernel<'_> {
     /// [`Kernel::relax_rows`] for the one x86-64 runs.
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
-    fn relax(&self, buf: &Local, li: usize) -> ([f32; 3], f32, u32) {
+    fn relax(&self, buf: &Local, li: usize, par: usize) -> ([f32; 3], f32, u32) {
         let kv = buf.key[li];
         let (x0, x1, x2, rv) = (buf.px[li], buf.py[li], buf.pz[li], buf.rs[li]);
         let v = buf.id[li] as usize;
@@ -549,7 +549,7 @@ impl Kernel<'_> {
         let mut ksum = 0.0f32;
         let mut evals = 0u32;
         for k in 0..NEIGHBOURS {
-            let j = (li as isize + LOCAL_STRIDE[k]) as usize;
+            let j = (li as isize + LOCAL_STRIDE[par][k]) as usize;
             let kw = buf.key[j];
             if kw & KEY_GONE != 0 {
                 continue;
@@ -576,8 +576,8 @@ impl Kernel<'_> {
         ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
     }
 
-    /// [`Kernel::relax`] of the cells `base`, `base + 2`, `base + 4`, `base + 6` of each of
-    /// `R` rows at once (one parity colour, so none sees another), in SSE2 lanes, the rows
+    /// [`Kernel::relax`] of the cells `base` to `base + 3` of each of `R` rows at once (cells
+    /// of one parity colour, x parity `par`, so none sees another), in SSE2 lanes, the rows
     /// interleaved so that their square roots and divisions overlap: the same operations in
     /// the same order as [`Kernel::relax`], so the same bits. Returns per row the new
     /// positions (x, y, z lanes), the update lengths and the forces evaluated per lane.
@@ -588,14 +588,17 @@ impl Kernel<'_> {
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
-    unsafe fn relax_rows<const R: usize>(&self, buf: &Local, bases: [usize; R]) -> [Lanes; R] {
+    unsafe fn relax_rows<const R: usize>(
+        &self,
+        buf: &Local,
+        bases: [usize; R],
+        par: usize,
+    ) -> [Lanes; R] {
         use std::arch::x86_64::*;
-        // Lanes j, j+2, j+4, j+6 of `p`.
+        // Lanes j to j+3 of `p`.
         #[inline(always)]
         unsafe fn ld(p: *const f32, j: usize) -> __m128 {
-            let a = _mm_loadu_ps(p.add(j));
-            let b = _mm_loadu_ps(p.add(j + 4));
-            _mm_shuffle_ps::<0b10_00_10_00>(a, b)
+            _mm_loadu_ps(p.add(j))
         }
         #[inline(always)]
         unsafe fn ldi(p: *const u32, j: usize) -> __m128i {
@@ -640,7 +643,7 @@ impl Kernel<'_> {
             let bw = _mm_set1_epi32(1 << (k ^ 1));
             let hr = _mm_set1_ps(self.half_rest[k]);
             for r in 0..R {
-                let j = (bases[r] as isize + LOCAL_STRIDE[k]) as usize;
+                let j = (bases[r] as isize + LOCAL_STRIDE[par][k]) as usize;
                 let kw = ldi(kp, j);
                 let valid = _mm_cmpeq_epi32(_mm_and_si128(kw, gone), zero);
                 let sw = ldi(sp, j);
@@ -753,6 +756,8 @@ impl Kernel<'_> {
         const ROWS: usize = BLOCK / 2;
         for colour in 0..8 {
             let cx = colour & 1;
+            // The x parity of the colour's cells: local lx = 1 + cx + 2·lane.
+            let par = (1 + cx) & 1;
             let lanes_in_row = (x1 - x0 - cx).div_ceil(2);
             for kz in (z0 + ((colour >> 2) & 1)..z1).step_by(2) {
                 // The rows of this colour in this plane, their first cell (local index) and
@@ -760,14 +765,14 @@ impl Kernel<'_> {
                 let mut rows = [(0usize, 0usize, 0u32); ROWS];
                 let mut nrows = 0;
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
-                    let base = LOCAL * (iy - y0 + 1 + LOCAL * (kz - z0 + 1)) + 1 + cx;
+                    let base = local_index(1 + cx, iy - y0 + 1, kz - z0 + 1);
                     let mut movable = 0u32;
                     let row_cells = cells[kz - z0] >> (BLOCK * (iy - y0));
                     for lane in 0..lanes_in_row {
                         if row_cells >> (cx + 2 * lane) & 1 == 0 {
                             continue;
                         }
-                        let li = base + 2 * lane;
+                        let li = base + lane;
                         let kv = buf.key[li];
                         if kv & (KEY_GONE | KEY_STILL | KEY_RIGID) != 0 {
                             if kv & (KEY_GONE | KEY_STILL) == 0 {
@@ -800,9 +805,9 @@ impl Kernel<'_> {
                         // SAFETY: every base and its neighbours lie in the padded buffer.
                         res = unsafe {
                             if nrows > 2 {
-                                self.relax_rows::<4>(buf, bases)
+                                self.relax_rows::<4>(buf, bases, par)
                             } else {
-                                let two = self.relax_rows::<2>(buf, [bases[0], bases[1]]);
+                                let two = self.relax_rows::<2>(buf, [bases[0], bases[1]], par);
                                 [two[0], two[1], Lanes::default(), Lanes::default()]
                             }
                         };
@@ -811,7 +816,7 @@ impl Kernel<'_> {
                     for (r, &(_, base, movable)) in rows[..nrows].iter().enumerate() {
                         for lane in 0..4 {
                             if movable & (1 << lane) != 0 {
-                                let (p, n, e) = self.relax(buf, base + 2 * lane);
+                                let (p, n, e) = self.relax(buf, base + lane, par);
                                 for (a, &q) in p.iter().enumerate() {
                                     res[r].p[a][lane] = q;
                                 }
@@ -826,7 +831,7 @@ impl Kernel<'_> {
                         if movable & (1 << lane) == 0 {
                             continue;
                         }
-                        let li = base + 2 * lane;
+                        let li = base + lane;
                         let ix = x0 + cx + 2 * lane;
                         let v = buf.id[li] as usize;
                         let res = &res[r];
@@ -885,30 +890,55 @@ struct Lanes {
 /// Cells per edge of a block with its halo.
 const LOCAL: usize = BLOCK + 2;
 
-/// Index offset of each lattice direction in a [`Local`] buffer.
-const LOCAL_STRIDE: [isize; NEIGHBOURS] = {
-    let mut s = [0isize; NEIGHBOURS];
-    let mut k = 0;
-    while k < NEIGHBOURS {
-        let o = OFFSETS[k];
-        s[k] = o[0] as isize + LOCAL as isize * (o[1] as isize + LOCAL as isize * o[2] as isize);
-        k += 1;
+/// Cells of one x parity in a row of a [`Local`] buffer.
+const HALF: usize = LOCAL / 2;
+
+/// Index in a [`Local`] buffer of local cell (lx, ly, lz): rows of LOCAL cells, the cells of
+/// even lx first, then those of odd lx, so that the cells of one parity colour in a row (the
+/// four cells a vector updates) are adjacent.
+const fn local_index(lx: usize, ly: usize, lz: usize) -> usize {
+    (lx & 1) * HALF + (lx >> 1) + LOCAL * (ly + LOCAL * lz)
+}
+
+/// Index offset of each lattice direction in a [`Local`] buffer, from a cell of even
+/// (`[0]`) or odd (`[1]`) lx: along x a step goes to the other half of the row.
+const LOCAL_STRIDE: [[isize; NEIGHBOURS]; 2] = {
+    let mut s = [[0isize; NEIGHBOURS]; 2];
+    let mut par = 0;
+    while par < 2 {
+        let mut k = 0;
+        while k < NEIGHBOURS {
+            let o = OFFSETS[k];
+            let h = HALF as isize;
+            let dx = match (par, o[0]) {
+                (_, 0) => 0,
+                (0, 1) => h,
+                (0, _) => h - 1,
+                (_, 1) => 1 - h,
+                _ => -h,
+            };
+            s[par][k] = dx + LOCAL as isize * (o[1] as isize + LOCAL as isize * o[2] as isize);
+            k += 1;
+        }
+        par += 1;
     }
     s
 };
 
-/// A block and its one-cell halo, cell-indexed (x fastest), as a struct of arrays: the
-/// kernel's working copy, so that the 18 neighbours of a cell are at fixed offsets in a few
-/// kilobytes of cache and four cells of a row load as one vector.
+/// A block and its one-cell halo, cell-indexed ([`local_index`]: x fastest, even x before
+/// odd x in each row), as a struct of arrays: the kernel's working copy, so that the 18
+/// neighbours of a cell are at fixed offsets in a few kilobytes of cache and the four cells
+/// of one colour in a row load as one vector.
 struct Local {
     px: Vec<f32>,
     py: Vec<f32>,
     pz: Vec<f32>,
     /// Rest-length scale.
     rs: Vec<f32>,
-    /// Gravity on the voxel, −m·g (N, along y), and k_same of its mechanical material
-    /// (N/m): set for the cells being updated only (stale elsewhere, never read there).
+    /// Gravity on the voxel, −m·g (N, along y): set for the cells being updated only
+    /// (stale elsewhere, never read there).
     wy: Vec<f32>,
+    /// k_same of the cell's mechanical material, damaged when the cell is (N/m).
     kself: Vec<f32>,
     key: Vec<u32>,
     springs: Vec<u32>,
@@ -917,7 +947,7 @@ struct Local {
 
 impl Local {
     fn new() -> Local {
-        // 8 cells of padding: the vector loads read up to 7 cells past a lane's index.
+        // 8 cells of padding: the vector loads read up to 3 cells past a lane's index.
         let n = LOCAL * LOCAL * LOCAL + 8;
         Local {
             px: vec![0.0; n],
@@ -1162,7 +1192,7 @@ mod tests {
         for lz in 0..LOCAL {
             for ly in 0..LOCAL {
                 for lx in 0..LOCAL {
-                    let li = lx + LOCAL * (ly + LOCAL * lz);
+                    let li = local_index(lx, ly, lz);
                     let mut jitter = || (next() % 2001) as f32 / 1000.0 - 1.0;
                     buf.px[li] = (lx as f32 + 0.05 * jitter()) * h;
                     buf.py[li] = (ly as f32 + 0.05 * jitter()) * h;
@@ -1185,8 +1215,8 @@ mod tests {
     /// The SSE2 kernel as [`Kernel::sweep_block_wide`] compiles it.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
-    unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4]) -> [Lanes; 4] {
-        kern.relax_rows::<4>(buf, bases)
+    unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4], par: usize) -> [Lanes; 4] {
+        kern.relax_rows::<4>(buf, bases, par)
     }
 
     #[test]
@@ -1233,12 +1263,13 @@ mod tests {
             for lz in 1..=BLOCK {
                 for cx in 0..2 {
                     let bases: [usize; 4] =
-                        std::array::from_fn(|r| LOCAL * (1 + 2 * r + LOCAL * lz) + 1 + cx);
+                        std::array::from_fn(|r| local_index(1 + cx, 1 + 2 * r, lz));
+                    let par = (1 + cx) & 1;
                     // SAFETY: the bases are inner cells of the padded buffer.
-                    let rows = unsafe { kern.relax_rows::<4>(&buf, bases) };
+                    let rows = unsafe { kern.relax_rows::<4>(&buf, bases, par) };
                     if wide {
                         // SAFETY: as above, and the features were detected.
-                        let w = unsafe { rows_wide(&kern, &buf, bases) };
+                        let w = unsafe { rows_wide(&kern, &buf, bases, par) };
                         for r in 0..4 {
                             assert_eq!(
                                 w[r].p.map(|a| a.map(f32::to_bits)),
@@ -1250,11 +1281,11 @@ mod tests {
                     }
                     for (r, &base) in bases.iter().enumerate() {
                         for lane in 0..4 {
-                            let li = base + 2 * lane;
+                            let li = base + lane;
                             if buf.key[li] & KEY_GONE != 0 {
                                 continue;
                             }
-                            let (p, n, e) = kern.relax(&buf, li);
+                            let (p, n, e) = kern.relax(&buf, li, par);
                             let q = [rows[r].p[0][lane], rows[r].p[1][lane], rows[r].p[2][lane]];
                             assert_eq!(p.map(f32::to_bits), q.map(f32::to_bits), "cell {li}");
                             assert_eq!(n.to_bits(), rows[r].n[lane].to_bits(), "cell {li}");
