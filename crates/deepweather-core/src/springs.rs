@@ -171,6 +171,66 @@ pub struct SolverState {
     /// The block grid of the active region (and its marks).
     #[serde(skip)]
     pub blocks: Option<BlockGrid>,
+    /// Block copies kept over the sweeps of a step.
+    #[serde(skip)]
+    cache: BlockCache,
+}
+
+/// Most memory the kept block copies ([`BlockCache`]) take, bytes.
+const CACHE_BYTES: usize = 64 << 20;
+
+/// Copies of blocks ([`Local`]) kept over the sweeps of one step: the first sweep of a block
+/// in a step copies it whole ([`Kernel::fill`]); later ones re-read only the positions its
+/// neighbours or the rigid bricks may have moved ([`Kernel::refresh`]), since what else it
+/// holds does not change during the stage and its own cells are written through the copy.
+/// Up to [`CACHE_BYTES`]; blocks beyond it are copied whole each time, with the same
+/// result. Not part of the state: a clone starts empty.
+#[derive(Default)]
+struct BlockCache {
+    /// Slot in `pool` per block, or `u32::MAX`.
+    slot: Vec<u32>,
+    pool: Vec<Local>,
+    /// Slots handed out this step.
+    used: usize,
+}
+
+impl Clone for BlockCache {
+    fn clone(&self) -> BlockCache {
+        BlockCache::default()
+    }
+}
+
+impl std::fmt::Debug for BlockCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "BlockCache({} copies)", self.pool.len())
+    }
+}
+
+impl BlockCache {
+    /// Forgets the copies of the last step (keeping the buffers) for `blocks` blocks.
+    fn begin(&mut self, blocks: usize) {
+        self.slot.clear();
+        self.slot.resize(blocks, u32::MAX);
+        self.used = 0;
+    }
+
+    /// The slot of block `b` and whether it is new (to be filled); `None` when the block has
+    /// none and gets none (`keep` false, or the cache is full).
+    fn slot_for(&mut self, b: usize, keep: bool) -> Option<(usize, bool)> {
+        let s = self.slot[b];
+        if s != u32::MAX {
+            return Some((s as usize, false));
+        }
+        if !keep || self.used >= CACHE_BYTES / Local::BYTES {
+            return None;
+        }
+        if self.used == self.pool.len() {
+            self.pool.push(Local::new());
+        }
+        self.slot[b] = self.used as u32;
+        self.used += 1;
+        Some((self.used - 1, true))
+    }
 }
 
 impl SolverState {
@@ -495,6 +555,7 @@ impl Kernel<'_> {
     /// [`Local`]); cells outside the lattice, empty or fallen read as gone.
     fn fill(&self, b: usize, buf: &mut Local) {
         let l = self.lattice;
+        buf.rigid.clear();
         let (bx, by, bz) = self.blocks.coords(b);
         let o = [bx * BLOCK, by * BLOCK, bz * BLOCK];
         let n = [l.nx, l.ny, l.nk()];
@@ -530,8 +591,35 @@ impl Kernel<'_> {
                     buf.pz[li] = p[2];
                     buf.rs[li] = self.rest_scale[v];
                     buf.kself[li] = self.stiff.same[(kv & 0x1F) as usize];
+                    if kv & KEY_RIGID != 0 {
+                        buf.rigid.push(li as u16);
+                    }
                 }
             }
+        }
+    }
+
+    /// Brings a copy of block `b` made earlier in this stage ([`Kernel::fill`]) up to date:
+    /// re-reads the positions of its halo, which the neighbour blocks update, and of the
+    /// voxels of rigid bricks (the halo's too, harmlessly).
+    fn refresh(&self, buf: &mut Local) {
+        for &li in halo() {
+            self.reread(buf, li as usize);
+        }
+        for i in 0..buf.rigid.len() {
+            let li = buf.rigid[i] as usize;
+            self.reread(buf, li);
+        }
+    }
+
+    /// Re-reads the position of the voxel at local cell `li`, if any.
+    #[inline(always)]
+    fn reread(&self, buf: &mut Local, li: usize) {
+        if buf.key[li] & KEY_GONE == 0 {
+            let p = self.pos(buf.id[li] as usize);
+            buf.px[li] = p[0];
+            buf.py[li] = p[1];
+            buf.pz[li] = p[2];
         }
     }
 
@@ -719,9 +807,9 @@ impl Kernel<'_> {
     }
 
     /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
-    /// sweep over the block, parity colour by parity colour, each in lattice order, on a
-    /// cell-indexed copy of the block and its halo ([`Kernel::fill`]); new positions go to the
-    /// copy and to the voxels.
+    /// sweep over the block, parity colour by parity colour, each in lattice order, on an
+    /// up-to-date cell-indexed copy of the block and its halo in `buf` ([`Kernel::fill`]);
+    /// new positions go to the copy and to the voxels.
     fn sweep_block(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         #[cfg(target_arch = "x86_64")]
         if self.wide_isa {
@@ -742,7 +830,6 @@ impl Kernel<'_> {
     #[inline(always)]
     fn sweep_block_with(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         let l = self.lattice;
-        self.fill(b, buf);
         let (bx, by, bz) = self.blocks.coords(b);
         let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
         let (x1, y1, z1) = (
@@ -943,9 +1030,33 @@ struct Local {
     key: Vec<u32>,
     springs: Vec<u32>,
     id: Vec<u32>,
+    /// Inner cells holding voxels of rigid bricks (moved by the bricks between sweeps).
+    rigid: Vec<u16>,
+}
+
+/// The local indices of the halo of a [`Local`] buffer.
+fn halo() -> &'static [u16] {
+    static HALO: std::sync::OnceLock<Vec<u16>> = std::sync::OnceLock::new();
+    HALO.get_or_init(|| {
+        let edge = |i: usize| i == 0 || i == LOCAL - 1;
+        let mut h = Vec::new();
+        for lz in 0..LOCAL {
+            for ly in 0..LOCAL {
+                for lx in 0..LOCAL {
+                    if edge(lx) || edge(ly) || edge(lz) {
+                        h.push(local_index(lx, ly, lz) as u16);
+                    }
+                }
+            }
+        }
+        h
+    })
 }
 
 impl Local {
+    /// Bytes of one buffer.
+    const BYTES: usize = (LOCAL * LOCAL * LOCAL + 8) * 4 * 9;
+
     fn new() -> Local {
         // 8 cells of padding: the vector loads read up to 3 cells past a lane's index.
         let n = LOCAL * LOCAL * LOCAL + 8;
@@ -959,6 +1070,7 @@ impl Local {
             key: vec![KEY_GONE; n],
             springs: vec![0; n],
             id: vec![0; n],
+            rigid: Vec::new(),
         }
     }
 }
@@ -1018,6 +1130,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
     solver.seeds.clear();
     let mut active = grid.take_active();
+    let mut cache = std::mem::take(&mut solver.cache);
+    cache.begin(grid.len());
 
     let prev = std::mem::take(&mut solver.touched);
     solver.touched_start.clear();
@@ -1043,6 +1157,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             by_colour[(x & 1) | (y & 1) << 1 | (z & 1) << 2].push(b);
         }
         for blocks in &by_colour {
+            // Copies are kept for blocks swept again later in the step (not in the last
+            // sweep), each block its own slot, so the workers of the pass share the pool.
+            let slots: Vec<Option<(usize, bool)>> = blocks
+                .iter()
+                .map(|&b| cache.slot_for(b as usize, !last))
+                .collect();
+            let pool = Shared(cache.pool.as_mut_ptr());
             let outs: Vec<BlockOut> = {
                 let kern = Kernel {
                     lattice,
@@ -1065,8 +1186,27 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 };
                 blocks
                     .par_iter()
-                    .map_init(Local::new, |buf, &b| {
-                        kern.sweep_block(b as usize, last, buf)
+                    .zip(slots.par_iter())
+                    .map_init(Local::new, |scratch, (&b, &slot)| {
+                        let b = b as usize;
+                        let buf = match slot {
+                            // SAFETY: distinct blocks have distinct slots, and `pool` is not
+                            // otherwise used during the pass.
+                            Some((s, fresh)) => {
+                                let buf = unsafe { &mut *pool.at(s) };
+                                if fresh {
+                                    kern.fill(b, buf);
+                                } else {
+                                    kern.refresh(buf);
+                                }
+                                buf
+                            }
+                            None => {
+                                kern.fill(b, scratch);
+                                scratch
+                            }
+                        };
+                        kern.sweep_block(b, last, buf)
                     })
                     .collect()
             };
@@ -1118,6 +1258,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     solver.last_spring_evals = evals;
     solver.key = key;
     solver.blocks = Some(grid);
+    solver.cache = cache;
 
     // Velocities: the displacement over the step for updated voxels, zero for the rest.
     // Each voxel is written once (`prev` and `touched` hold distinct voxels, and a voxel of
