@@ -1157,11 +1157,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             by_colour[(x & 1) | (y & 1) << 1 | (z & 1) << 2].push(b);
         }
         for blocks in &by_colour {
-            // Copies are kept for blocks swept again later in the step (not in the last
-            // sweep), each block its own slot, so the workers of the pass share the pool.
+            // Copies are kept for blocks that may be swept again later in the step: not in
+            // the last sweep, nor in the first (on the first step every block is swept once,
+            // and most converge at once), each block its own slot, so the workers of the
+            // pass share the pool.
             let slots: Vec<Option<(usize, bool)>> = blocks
                 .iter()
-                .map(|&b| cache.slot_for(b as usize, !last))
+                .map(|&b| cache.slot_for(b as usize, sweep > 0 && !last))
                 .collect();
             let pool = Shared(cache.pool.as_mut_ptr());
             let outs: Vec<BlockOut> = {
