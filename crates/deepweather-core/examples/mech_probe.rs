@@ -2,7 +2,10 @@
 //! `deepweather bench` scenario): per step, the springs stage's time, sweeps, voxel updates,
 //! the voxels left unconverged and the springs broken.
 //!
-//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--set KEY=VALUE ...]`
+//! With `--unbalance`, also how far each step leaves the wall from equilibrium, measured
+//! independently of the solver (a full pass over the voxels, not part of the stage times).
+//!
+//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--unbalance] [--set KEY=VALUE ...]`
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::springs::{contact, movable, spring_force, strides};
@@ -69,9 +72,15 @@ fn main() {
     let name = args.get(1).cloned().unwrap_or("standard-wall".into());
     let steps: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(10);
     let mut o = Vec::new();
+    let mut probe = false;
     let mut i = 3;
-    while i + 1 < args.len() {
-        if args[i] == "--set" {
+    while i < args.len() {
+        if args[i] == "--unbalance" {
+            probe = true;
+            i += 1;
+            continue;
+        }
+        if args[i] == "--set" && i + 1 < args.len() {
             let (k, v) = args[i + 1].split_once('=').unwrap();
             o.push((k.to_string(), v.to_string()));
         }
@@ -85,7 +94,11 @@ fn main() {
         let sv = &sim.state.solver;
         let st = sim.stats();
         let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
-        let (n_off, sum_off) = unbalance(&sim, 1.07e-7);
+        let (n_off, sum_off) = if probe {
+            unbalance(&sim, 1.07e-7)
+        } else {
+            (0, 0.0)
+        };
         println!(
             "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
             sim.times.last[3].as_secs_f64() * 1e3,
