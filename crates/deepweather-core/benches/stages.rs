@@ -26,18 +26,7 @@ fn scene(name: &str, sets: &[(&str, &str)]) -> Scene {
 
 /// Keeps iron, rust and space saturated (the bench scenario's `prepare`).
 fn prepare(sim: &mut Simulation) {
-    let v = &sim.state.voxels;
-    let wet = [MaterialId::Iron, MaterialId::Rust, MaterialId::Space].map(|m| m as u8);
-    let s: Vec<f32> = (0..v.len())
-        .map(|i| {
-            if wet.contains(&v.material[i]) {
-                1.0
-            } else {
-                v.saturation[i]
-            }
-        })
-        .collect();
-    sim.set_saturation(&s).expect("one value per voxel");
+    sim.saturate(&[MaterialId::Iron, MaterialId::Rust, MaterialId::Space]);
 }
 
 /// The bench scenario on a coarsened standard wall after `warmup` steps.

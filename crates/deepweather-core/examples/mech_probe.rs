@@ -52,19 +52,9 @@ fn unbalance(sim: &Simulation, tol: f32) -> (usize, f64) {
         .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
 }
 
+/// The bench scenario: iron, rust and pipe cavities held saturated.
 fn wet(sim: &mut Simulation) {
-    let v = &sim.state.voxels;
-    let mut s = v.saturation.clone();
-    for (i, x) in s.iter_mut().enumerate() {
-        let m = v.material[i];
-        if m == MaterialId::Iron as u8
-            || m == MaterialId::Rust as u8
-            || m == MaterialId::Space as u8
-        {
-            *x = 1.0;
-        }
-    }
-    sim.set_saturation(&s).unwrap();
+    sim.saturate(&[MaterialId::Iron, MaterialId::Rust, MaterialId::Space]);
 }
 
 fn main() {

@@ -9,19 +9,9 @@
 use deepweather_core::material::MaterialId;
 use deepweather_core::{preset, Scene, Simulation};
 
+/// The bench scenario: iron, rust and pipe cavities held saturated.
 fn wet(sim: &mut Simulation) {
-    let v = &sim.state.voxels;
-    let mut s = v.saturation.clone();
-    for (i, x) in s.iter_mut().enumerate() {
-        let m = v.material[i];
-        if m == MaterialId::Iron as u8
-            || m == MaterialId::Rust as u8
-            || m == MaterialId::Space as u8
-        {
-            *x = 1.0;
-        }
-    }
-    sim.set_saturation(&s).unwrap();
+    sim.saturate(&[MaterialId::Iron, MaterialId::Rust, MaterialId::Space]);
 }
 
 fn main() {

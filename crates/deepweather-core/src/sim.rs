@@ -391,6 +391,23 @@ impl Simulation {
         Ok(())
     }
 
+    /// Saturates every voxel of the given materials, the rest unchanged, as
+    /// [`Simulation::set_saturation`] (the `deepweather bench` scenario holds the iron, rust
+    /// and pipe cavities wet this way before each step).
+    pub fn saturate(&mut self, materials: &[MaterialId]) {
+        let v = &self.state.voxels;
+        let s: Vec<f32> = (0..v.len())
+            .map(|i| {
+                if materials.iter().any(|&m| m as u8 == v.material[i]) {
+                    1.0
+                } else {
+                    v.saturation[i]
+                }
+            })
+            .collect();
+        self.set_saturation(&s).expect("one value per voxel");
+    }
+
     /// Water in flight, litres: particle water plus the rounding carry of the water stage.
     pub fn in_flight_l(&self) -> f64 {
         self.state.particles.water_l() + self.state.water.carry_l
