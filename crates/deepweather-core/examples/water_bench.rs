@@ -38,8 +38,8 @@ fn main() {
             let st = sim.stats();
             let g = |k: &str| st.iter().find(|(n, _)| n == k).unwrap().1;
             let c = sim.state.moisture.counters;
-            println!("step {} t={:.0}s held={:.4} in={:.4} runoff={:.4} drained={:.4} flight={:.3e} n={} resid={:.3e} ms_water={:.2} parts={} hops={} cells={} subs={}",
-                i + 1, g("time_s"), g("water_held_l"), g("rain_in_l"), g("runoff_l"), g("drained_l"), g("in_flight_l"), sim.state.particles.len(), sim.water_residual_l(), g("ms_water"), c.particles_processed, c.hops, c.cell_updates, c.substeps);
+            println!("step {} t={:.0}s held={:.4} in={:.4} runoff={:.4} drained={:.4} flight={:.3e} n={} resid={:.3e} ms_water={:.2} parts={} hops={} flights={} cells={} subs={}",
+                i + 1, g("time_s"), g("water_held_l"), g("rain_in_l"), g("runoff_l"), g("drained_l"), g("in_flight_l"), sim.state.particles.len(), sim.water_residual_l(), g("ms_water"), c.particles_processed, c.hops, c.flight_substeps, c.cell_updates, c.substeps);
         }
     }
     let c = sim.state.moisture.counters;

@@ -1114,8 +1114,6 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let stiff = Stiffness::new(&pairs);
 
     rigid.build(ctx, lattice, voxels);
-    let mut key = std::mem::take(&mut solver.key);
-    let wide_pieces = build_keys(voxels, |v| rigid.brick_of(voxels, v).is_some(), &mut key);
 
     // The first step: every block is swept once (gravity and any initial growth); later,
     // the blocks of the voxels left unconverged and of those changed by other stages.
@@ -1130,6 +1128,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
     solver.seeds.clear();
     let mut active = grid.take_active();
+    // The keys are read only by the sweeps, so a step with nothing to relax (most steps of a
+    // run: rain soaking in) skips their pass over every voxel.
+    let mut key = std::mem::take(&mut solver.key);
+    let wide_pieces =
+        !active.is_empty() && build_keys(voxels, |v| rigid.brick_of(voxels, v).is_some(), &mut key);
     let mut cache = std::mem::take(&mut solver.cache);
     cache.begin(grid.len());
 

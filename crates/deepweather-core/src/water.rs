@@ -572,58 +572,80 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         dt: ctx.dt,
         clear_below: clear_planes(lattice) * lattice.nx * lattice.ny,
     };
-    // The first stretch of flight of each particle in flight reads only the geometry, so
-    // all of them fly in parallel; the walk that follows changes saturations, which later
-    // particles read, and runs in particle order.
-    let first: Vec<Option<(Flier, Flight)>> = (0..particles.len())
-        .into_par_iter()
-        .with_min_len(256)
-        .map(|i| {
-            if particles.flags[i] & (STUCK | WALKING) != 0 {
-                return None;
-            }
-            let mut f = Flier {
+    // Particles move in waves. A flight reads only the geometry, so in each wave every
+    // particle in flight flies in parallel until it meets a voxel, leaves or pauses; then, in
+    // particle order, each one that flew handles what it met and walks (the walk changes
+    // saturations, which later particles read) until it is done for the step or takes off
+    // again, into the next wave. Each particle's draws come from its own stream, so the
+    // result does not depend on the thread count.
+    let sat = &mut voxels.saturation;
+    let mut keep = vec![true; particles.len()];
+    let mut counters = moisture.counters;
+    let mut trips: Vec<Trip> = Vec::new();
+    let mut flying: Vec<usize> = Vec::new();
+    let mut walking: Vec<usize> = Vec::new();
+    for i in 0..particles.len() {
+        let f = particles.flags[i];
+        if f & STUCK != 0 {
+            trips.push(Trip::idle());
+            continue;
+        }
+        counters.particles_processed += 1;
+        trips.push(Trip {
+            rng: Rng::new(ctx.seed, Stream::Walk, ctx.step, particles.id[i]),
+            fl: Flier {
                 p: particles.pos[i].map(|x| x as f64),
                 v: particles.vel[i].map(|x| x as f64),
                 time_left: walk.dt,
                 flights: 0,
+            },
+            hops: 0,
+        });
+        if f & WALKING == 0 {
+            flying.push(i);
+        } else {
+            walking.push(i);
+        }
+    }
+    let mut next: Vec<usize> = Vec::new();
+    while !flying.is_empty() || !walking.is_empty() {
+        let flights = fly_all(&walk, &flying, &trips);
+
+        // In particle order: the fliers' results, and (in the first wave) the particles that
+        // were walking when the step began.
+        let (mut a, mut b) = (0, 0);
+        next.clear();
+        while a < flying.len() || b < walking.len() {
+            let (i, end) = if b == walking.len() || (a < flying.len() && flying[a] < walking[b]) {
+                a += 1;
+                let (fl, end) = flights[a - 1];
+                trips[flying[a - 1]].fl = fl;
+                (flying[a - 1], Some(end))
+            } else {
+                b += 1;
+                (walking[b - 1], None)
             };
-            let end = fly(&walk, &mut f);
-            Some((f, end))
-        })
-        .collect();
-    let sat = &mut voxels.saturation;
-    let mut keep = vec![true; particles.len()];
-    let mut counters = moisture.counters;
-    for (i, first) in first.into_iter().enumerate() {
-        if particles.flags[i] & STUCK != 0 {
-            continue;
-        }
-        counters.particles_processed += 1;
-        let mut rng = Rng::new(ctx.seed, Stream::Walk, ctx.step, particles.id[i]);
-        let fate = advance(
-            &walk,
-            particles,
-            i,
-            first,
-            sat,
-            &mut water.carry_l,
-            &mut rng,
-            &mut counters,
-        );
-        let w = particles.water_l[i];
-        match fate {
-            Fate::Alive => {}
-            Fate::Absorbed => keep[i] = false,
-            Fate::RunOff => {
-                water.runoff_l += w;
-                keep[i] = false;
+            let trip = &mut trips[i];
+            let fate = match resume(&walk, particles, i, trip, end, sat, &mut water.carry_l) {
+                Next::Fly => {
+                    next.push(i);
+                    continue;
+                }
+                Next::Done(fate) => fate,
+            };
+            counters.flight_substeps += trip.fl.flights as u64;
+            counters.hops += trip.hops as u64;
+            let w = particles.water_l[i];
+            match fate {
+                Fate::Alive => continue,
+                Fate::Absorbed => {}
+                Fate::RunOff => water.runoff_l += w,
+                Fate::Drained => water.drained_l += w,
             }
-            Fate::Drained => {
-                water.drained_l += w;
-                keep[i] = false;
-            }
+            keep[i] = false;
         }
+        walking.clear();
+        std::mem::swap(&mut flying, &mut next);
     }
     moisture.counters = counters;
     particles.retain(&keep);
@@ -640,7 +662,7 @@ struct Flier {
 }
 
 /// How a stretch of free flight ended.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Flight {
     /// Out of this step's time or substeps: still in flight.
     Paused,
@@ -685,249 +707,407 @@ fn fly(walk: &Walk, f: &mut Flier) -> Flight {
     }
 }
 
-/// Moves particle `i` for one step: free flight and walk, until it is absorbed, runs off,
-/// drains, or runs out of this step's budget.
+/// A particle's progress through one step: its random stream, its flight (position,
+/// velocity, time left and substeps flown) and the hops it walked.
+#[derive(Clone, Debug)]
+struct Trip {
+    rng: Rng,
+    fl: Flier,
+    hops: u32,
+}
+
+impl Trip {
+    /// The trip of a particle that does not move this step (stuck).
+    fn idle() -> Trip {
+        Trip {
+            rng: Rng::new(0, Stream::Walk, 0, 0),
+            fl: Flier {
+                p: [0.0; 3],
+                v: [0.0; 3],
+                time_left: 0.0,
+                flights: 0,
+            },
+            hops: 0,
+        }
+    }
+}
+
+/// What a particle does after [`resume`].
+enum Next {
+    /// Flies from `trip.fl` in the next wave.
+    Fly,
+    /// Done for this step.
+    Done(Fate),
+}
+
+/// Flies the particles `who` from their trips' fliers, in parallel (few of them: inline),
+/// [`FLY_LANES`] at a time with [`fly_lanes`] where the CPU has AVX.
+fn fly_all(walk: &Walk, who: &[usize], trips: &[Trip]) -> Vec<(Flier, Flight)> {
+    #[cfg(target_arch = "x86_64")]
+    let lanes = is_x86_feature_detected!("avx");
+    #[cfg(not(target_arch = "x86_64"))]
+    let lanes = false;
+    let chunk = |c: &[usize]| -> Vec<(Flier, Flight)> {
+        let mut fl: Vec<Flier> = c.iter().map(|&i| trips[i].fl).collect();
+        let mut ends = vec![Flight::Paused; fl.len()];
+        if lanes {
+            // SAFETY: the CPU has AVX (checked above).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                fly_lanes(walk, &mut fl, &mut ends)
+            };
+        } else {
+            for (f, e) in fl.iter_mut().zip(ends.iter_mut()) {
+                *e = fly(walk, f);
+            }
+        }
+        fl.into_iter().zip(ends).collect()
+    };
+    if who.len() < 256 {
+        chunk(who)
+    } else {
+        who.par_chunks(128).flat_map_iter(chunk).collect()
+    }
+}
+
+/// Particles flown side by side by [`fly_lanes`]: two AVX vectors of four.
+const FLY_LANES: usize = 8;
+
+/// [`fly`] for many fliers, [`FLY_LANES`] at a time: the substeps' arithmetic runs in AVX
+/// vectors (the same IEEE operations in the same order, so the same bits), the cell lookups
+/// lane by lane; a lane whose flight ends takes the next flier.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
+    use std::arch::x86_64::*;
+    const N: usize = FLY_LANES;
+    let lat = walk.lat;
+    let (nx, ny, nk) = (lat.nx as f64, lat.ny as f64, lat.nk() as f64);
+    let mut next = 0;
+    let c_step = _mm256_set1_pd(0.3 * lat.h);
+    let c_min = _mm256_set1_pd(0.05);
+    let c_g = _mm256_set1_pd(GRAVITY_M_S2);
+    let c_h = _mm256_set1_pd(lat.h);
+    let c_margin = _mm256_set1_pd(lat.margin as f64);
+    // The lanes: which flier each holds (MAX: none), and its state.
+    let mut who = [usize::MAX; N];
+    let mut p = [[0.0f64; N]; 3];
+    let mut v = [[0.0f64; N]; 3];
+    let mut t = [0.0f64; N];
+    let mut fl = [0u32; N];
+    macro_rules! store {
+        ($l:expr, $end:expr) => {{
+            let l = $l;
+            let f = &mut fliers[who[l]];
+            f.p = [p[0][l], p[1][l], p[2][l]];
+            f.v = [v[0][l], v[1][l], v[2][l]];
+            f.time_left = t[l];
+            f.flights = fl[l];
+            ends[who[l]] = $end;
+            who[l] = usize::MAX;
+        }};
+    }
+    loop {
+        // Fill the empty lanes; a flight out of time or substeps pauses before it moves.
+        let mut live = 0;
+        for l in 0..N {
+            loop {
+                if who[l] == usize::MAX {
+                    if next == fliers.len() {
+                        break;
+                    }
+                    let f = fliers[next];
+                    who[l] = next;
+                    next += 1;
+                    for a in 0..3 {
+                        p[a][l] = f.p[a];
+                        v[a][l] = f.v[a];
+                    }
+                    t[l] = f.time_left;
+                    fl[l] = f.flights;
+                }
+                if t[l] <= 0.0 || fl[l] >= MAX_FLIGHT_SUBSTEPS {
+                    store!(l, Flight::Paused);
+                    continue;
+                }
+                break;
+            }
+            if who[l] != usize::MAX {
+                live += 1;
+                fl[l] += 1;
+            }
+        }
+        if live == 0 {
+            return;
+        }
+        // One substep of every lane (empty lanes move harmlessly): semi-implicit Euler.
+        let prev = p;
+        let mut cell = [[0.0f64; N]; 3];
+        for o in (0..N).step_by(4) {
+            let ld = |x: &[f64; N]| _mm256_loadu_pd(x.as_ptr().add(o));
+            let (vx, mut vy, vz) = (ld(&v[0]), ld(&v[1]), ld(&v[2]));
+            let ss = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(vx, vx), _mm256_mul_pd(vy, vy)),
+                _mm256_mul_pd(vz, vz),
+            );
+            let speed = _mm256_max_pd(_mm256_sqrt_pd(ss), c_min);
+            let tl = ld(&t);
+            let dtau = _mm256_min_pd(_mm256_div_pd(c_step, speed), tl);
+            _mm256_storeu_pd(t.as_mut_ptr().add(o), _mm256_sub_pd(tl, dtau));
+            vy = _mm256_sub_pd(vy, _mm256_mul_pd(c_g, dtau));
+            _mm256_storeu_pd(v[1].as_mut_ptr().add(o), vy);
+            for (a, va) in [vx, vy, vz].into_iter().enumerate() {
+                let x = _mm256_add_pd(ld(&p[a]), _mm256_mul_pd(va, dtau));
+                _mm256_storeu_pd(p[a].as_mut_ptr().add(o), x);
+                let mut f = _mm256_round_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(
+                    _mm256_div_pd(x, c_h),
+                );
+                if a == 2 {
+                    f = _mm256_add_pd(f, c_margin);
+                }
+                _mm256_storeu_pd(cell[a].as_mut_ptr().add(o), f);
+            }
+        }
+        // Where each lane is now (as `Lattice::cell_at`: its `floor` and this one agree on
+        // every value that decides a bound).
+        for l in 0..N {
+            if who[l] == usize::MAX {
+                continue;
+            }
+            let (fx, fy, fz) = (cell[0][l], cell[1][l], cell[2][l]);
+            if fx < 0.0 || fy < 0.0 || fz < 0.0 || fx >= nx || fy >= ny || fz >= nk {
+                store!(l, Flight::Left);
+                continue;
+            }
+            let c = lat.index(fx as usize, fy as usize, fz as usize);
+            if c < walk.clear_below {
+                continue;
+            }
+            if let Some(vox) = walk.voxel_at(c) {
+                let end = Flight::Hit {
+                    cell: c,
+                    vox,
+                    prev: [prev[0][l], prev[1][l], prev[2][l]],
+                };
+                store!(l, end);
+            }
+        }
+    }
+}
+
+/// Moves particle `i` on from where its flight ended (`end`), or, with `None`, from the cell
+/// it is walking in: it lands, slides or walks, until it is absorbed, runs off, drains, runs
+/// out of this step's budget ([`Next::Done`]), or takes off again ([`Next::Fly`], from
+/// `trip.fl`).
 #[allow(clippy::too_many_arguments)]
-fn advance(
+fn resume(
     walk: &Walk,
     ps: &mut ParticleSet,
     i: usize,
-    mut first: Option<(Flier, Flight)>,
+    trip: &mut Trip,
+    mut end: Option<Flight>,
     sat: &mut [f32],
     carry: &mut f64,
-    rng: &mut Rng,
-    counters: &mut WaterCounters,
-) -> Fate {
+) -> Next {
     let lat = walk.lat;
     let h = lat.h;
-    let mut time_left = walk.dt;
-    let mut flights = 0u32;
-    let mut hops = 0u32;
-    loop {
-        if ps.flags[i] & WALKING == 0 {
-            // Free flight through empty cells (semi-implicit Euler under gravity), from its
-            // state, or from where the parallel pass ([`run_particles`]) already flew it.
-            let mut fl = Flier {
-                p: ps.pos[i].map(|x| x as f64),
-                v: ps.vel[i].map(|x| x as f64),
-                time_left,
-                flights,
-            };
-            let landed = loop {
-                let end = match first.take() {
-                    Some((f, end)) => {
-                        fl = f;
-                        end
-                    }
-                    None => fly(walk, &mut fl),
-                };
-                let (cell, vox, prev) = match end {
-                    Flight::Paused => {
-                        ps.pos[i] = fl.p.map(|x| x as f32);
-                        ps.vel[i] = fl.v.map(|x| x as f32);
-                        counters.flight_substeps += fl.flights as u64;
-                        return Fate::Alive;
-                    }
-                    Flight::Left => {
-                        counters.flight_substeps += fl.flights as u64;
-                        // In front of the face: run-off; behind it: drainage out of the patch.
-                        return if fl.p[2] < 0.0 {
-                            Fate::RunOff
-                        } else {
-                            Fate::Drained
-                        };
-                    }
-                    Flight::Hit { cell, vox, prev } => (cell, vox, prev),
-                };
-                let m = walk.material[vox] as usize;
-                let mp = &walk.params[m];
-                let entered = ps.flags[i] & ENTERED != 0;
-                if !mp.porous {
-                    if !entered {
-                        counters.flight_substeps += fl.flights as u64;
-                        return Fate::RunOff;
-                    }
-                    // Inside a crack: slide down along the obstacle.
-                    fl.p = prev;
-                    if !slide(walk, &mut fl.p, &mut fl.v) {
-                        ps.flags[i] |= STUCK;
-                        ps.pos[i] = fl.p.map(|x| x as f32);
-                        counters.flight_substeps += fl.flights as u64;
-                        return Fate::Alive;
-                    }
-                    continue;
-                }
-                // Landing on a porous surface: ponded intake gives it `tries` entries.
-                let n = stochastic_round(walk.tries[m], rng);
-                if n == 0 && !entered {
-                    counters.flight_substeps += fl.flights as u64;
-                    return Fate::RunOff;
-                }
-                let n = n.max(1);
-                ps.flags[i] |= ENTERED;
-                if mp.film {
-                    // Film (iron): deposit or run on; it cannot be entered.
-                    if walk.absorbs(vox, sat[vox], rng) {
-                        let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
-                        ps.water_l[i] = left;
-                        if left <= 0.0 {
-                            counters.flight_substeps += fl.flights as u64;
-                            return Fate::Absorbed;
-                        }
-                    }
-                    fl.p = prev;
-                    if !slide(walk, &mut fl.p, &mut fl.v) {
-                        ps.flags[i] |= STUCK;
-                        ps.pos[i] = fl.p.map(|x| x as f32);
-                        counters.flight_substeps += fl.flights as u64;
-                        return Fate::Alive;
-                    }
-                    continue;
-                }
-                ps.tries[i] = n - 1;
-                break cell;
-            };
-            time_left = fl.time_left;
-            flights = fl.flights;
-            counters.flight_substeps += flights as u64;
-            ps.flags[i] |= WALKING;
-            ps.cell[i] = landed as u32;
-            // Roulette at the cell it lands in.
-            let vox = walk.voxel_at(landed).expect("landed on a voxel");
-            let m = walk.material[vox] as usize;
+    let rng = &mut trip.rng;
+    let fl = &mut trip.fl;
+    if let Some(end) = end.take() {
+        let (cell, vox, prev) = match end {
+            Flight::Paused => {
+                ps.pos[i] = fl.p.map(|x| x as f32);
+                ps.vel[i] = fl.v.map(|x| x as f32);
+                return Next::Done(Fate::Alive);
+            }
+            Flight::Left => {
+                // In front of the face: run-off; behind it: drainage out of the patch.
+                return Next::Done(if fl.p[2] < 0.0 {
+                    Fate::RunOff
+                } else {
+                    Fate::Drained
+                });
+            }
+            Flight::Hit { cell, vox, prev } => (cell, vox, prev),
+        };
+        let m = walk.material[vox] as usize;
+        let mp = &walk.params[m];
+        let entered = ps.flags[i] & ENTERED != 0;
+        if !mp.porous {
+            if !entered {
+                return Next::Done(Fate::RunOff);
+            }
+            // Inside a crack: slide down along the obstacle.
+            fl.p = prev;
+            if !slide(walk, &mut fl.p, &mut fl.v) {
+                ps.flags[i] |= STUCK;
+                ps.pos[i] = fl.p.map(|x| x as f32);
+                return Next::Done(Fate::Alive);
+            }
+            return Next::Fly;
+        }
+        // Landing on a porous surface: ponded intake gives it `tries` entries.
+        let n = stochastic_round(walk.tries[m], rng);
+        if n == 0 && !entered {
+            return Next::Done(Fate::RunOff);
+        }
+        let n = n.max(1);
+        ps.flags[i] |= ENTERED;
+        if mp.film {
+            // Film (iron): deposit or run on; it cannot be entered.
             if walk.absorbs(vox, sat[vox], rng) {
                 let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
                 ps.water_l[i] = left;
                 if left <= 0.0 {
-                    return Fate::Absorbed;
+                    return Next::Done(Fate::Absorbed);
                 }
             }
-        }
-
-        // Random walk through porous cells.
-        loop {
-            if hops >= MAX_HOPS_PER_STEP {
-                counters.hops += hops as u64;
-                return Fate::Alive;
-            }
-            hops += 1;
-            let c = ps.cell[i] as usize;
-            let Some(vc) = walk.voxel_at(c) else {
-                // The voxel under it fell or moved: fly from here.
-                ps.flags[i] &= !WALKING;
-                let cc = lat.cell_centre(c);
-                ps.pos[i] = cc.map(|x| x as f32);
-                ps.vel[i] = [0.0; 3];
-                break;
-            };
-            let m = walk.material[vc] as usize;
-            let g = walk.params[m].conductance_m2_s;
-            // Conductance of each face neighbour: open (empty) g, film g, porous harmonic mean.
-            let mut cond = [0.0f64; 6];
-            let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
-            let mut nbv = [usize::MAX; 6];
-            let mut total = 0.0;
-            let nbs = face_neighbours(lat, c);
-            for k in 0..6 {
-                let Some(n) = nbs[k] else {
-                    continue;
-                };
-                match walk.voxel_at(n) {
-                    None => {
-                        cond[k] = g;
-                        kind[k] = 1;
-                    }
-                    Some(w) => {
-                        let p2 = &walk.params[walk.material[w] as usize];
-                        if p2.film {
-                            cond[k] = g;
-                            kind[k] = 2;
-                        } else if p2.porous {
-                            let g2 = p2.conductance_m2_s;
-                            cond[k] = if g + g2 > 0.0 {
-                                2.0 * g * g2 / (g + g2)
-                            } else {
-                                0.0
-                            };
-                            kind[k] = 3;
-                        }
-                        nbv[k] = w;
-                    }
-                }
-                total += cond[k];
-            }
-            if total <= 0.0 {
+            fl.p = prev;
+            if !slide(walk, &mut fl.p, &mut fl.v) {
                 ps.flags[i] |= STUCK;
-                counters.hops += hops as u64;
-                return Fate::Alive;
+                ps.pos[i] = fl.p.map(|x| x as f32);
+                return Next::Done(Fate::Alive);
             }
-            let mut u = rng.uniform() * total;
-            let mut k = 0;
-            while k < 5 && (u >= cond[k] || cond[k] == 0.0) {
-                u -= cond[k];
-                k += 1;
-            }
-            while cond[k] == 0.0 {
-                k -= 1;
-            }
-            match kind[k] {
-                1 => {
-                    if ps.tries[i] > 0 {
-                        // Back out onto the ponded surface: re-enters the same cell.
-                        ps.tries[i] -= 1;
-                        if walk.absorbs(vc, sat[vc], rng) {
-                            let left = deposit(&mut sat[vc], walk.cap_l[m], ps.water_l[i], carry);
-                            ps.water_l[i] = left;
-                            if left <= 0.0 {
-                                counters.hops += hops as u64;
-                                return Fate::Absorbed;
-                            }
-                        }
-                        continue;
-                    }
-                    // Leaves into the empty cell as a film flow, under gravity.
-                    let n = nbs[k].expect("open neighbour");
-                    let cc = lat.cell_centre(c);
-                    let nc = lat.cell_centre(n);
-                    let o = OFFSETS[k];
-                    ps.flags[i] &= !WALKING;
-                    ps.pos[i] =
-                        [0, 1, 2].map(|a| (0.5 * (cc[a] + nc[a]) + 0.01 * h * o[a] as f64) as f32);
-                    ps.vel[i] = o.map(|x| (x as f64 * FILM_SPEED_M_S) as f32);
-                    break;
-                }
-                2 => {
-                    let w = nbv[k];
-                    let mw = walk.material[w] as usize;
-                    if walk.absorbs(w, sat[w], rng) {
-                        let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
-                        ps.water_l[i] = left;
-                        if left <= 0.0 {
-                            counters.hops += hops as u64;
-                            return Fate::Absorbed;
-                        }
-                    }
-                }
-                _ => {
-                    let n = nbs[k].expect("porous neighbour");
-                    let w = nbv[k];
-                    ps.cell[i] = n as u32;
-                    let mw = walk.material[w] as usize;
-                    if walk.absorbs(w, sat[w], rng) {
-                        let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
-                        ps.water_l[i] = left;
-                        if left <= 0.0 {
-                            counters.hops += hops as u64;
-                            return Fate::Absorbed;
-                        }
-                    }
-                }
-            }
+            return Next::Fly;
         }
-        if time_left <= 0.0 {
-            return Fate::Alive;
+        ps.tries[i] = n - 1;
+        ps.flags[i] |= WALKING;
+        ps.cell[i] = cell as u32;
+        // Roulette at the cell it lands in.
+        if walk.absorbs(vox, sat[vox], rng) {
+            let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
+            ps.water_l[i] = left;
+            if left <= 0.0 {
+                return Next::Done(Fate::Absorbed);
+            }
         }
     }
+
+    // Random walk through porous cells.
+    loop {
+        if trip.hops >= MAX_HOPS_PER_STEP {
+            return Next::Done(Fate::Alive);
+        }
+        trip.hops += 1;
+        let c = ps.cell[i] as usize;
+        let Some(vc) = walk.voxel_at(c) else {
+            // The voxel under it fell or moved: fly from here.
+            ps.flags[i] &= !WALKING;
+            let cc = lat.cell_centre(c);
+            ps.pos[i] = cc.map(|x| x as f32);
+            ps.vel[i] = [0.0; 3];
+            break;
+        };
+        let m = walk.material[vc] as usize;
+        let g = walk.params[m].conductance_m2_s;
+        // Conductance of each face neighbour: open (empty) g, film g, porous harmonic mean.
+        let mut cond = [0.0f64; 6];
+        let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
+        let mut nbv = [usize::MAX; 6];
+        let mut total = 0.0;
+        let nbs = face_neighbours(lat, c);
+        for k in 0..6 {
+            let Some(n) = nbs[k] else {
+                continue;
+            };
+            match walk.voxel_at(n) {
+                None => {
+                    cond[k] = g;
+                    kind[k] = 1;
+                }
+                Some(w) => {
+                    let p2 = &walk.params[walk.material[w] as usize];
+                    if p2.film {
+                        cond[k] = g;
+                        kind[k] = 2;
+                    } else if p2.porous {
+                        let g2 = p2.conductance_m2_s;
+                        cond[k] = if g + g2 > 0.0 {
+                            2.0 * g * g2 / (g + g2)
+                        } else {
+                            0.0
+                        };
+                        kind[k] = 3;
+                    }
+                    nbv[k] = w;
+                }
+            }
+            total += cond[k];
+        }
+        if total <= 0.0 {
+            ps.flags[i] |= STUCK;
+            return Next::Done(Fate::Alive);
+        }
+        let mut u = rng.uniform() * total;
+        let mut k = 0;
+        while k < 5 && (u >= cond[k] || cond[k] == 0.0) {
+            u -= cond[k];
+            k += 1;
+        }
+        while cond[k] == 0.0 {
+            k -= 1;
+        }
+        match kind[k] {
+            1 => {
+                if ps.tries[i] > 0 {
+                    // Back out onto the ponded surface: re-enters the same cell.
+                    ps.tries[i] -= 1;
+                    if walk.absorbs(vc, sat[vc], rng) {
+                        let left = deposit(&mut sat[vc], walk.cap_l[m], ps.water_l[i], carry);
+                        ps.water_l[i] = left;
+                        if left <= 0.0 {
+                            return Next::Done(Fate::Absorbed);
+                        }
+                    }
+                    continue;
+                }
+                // Leaves into the empty cell as a film flow, under gravity.
+                let n = nbs[k].expect("open neighbour");
+                let cc = lat.cell_centre(c);
+                let nc = lat.cell_centre(n);
+                let o = OFFSETS[k];
+                ps.flags[i] &= !WALKING;
+                ps.pos[i] =
+                    [0, 1, 2].map(|a| (0.5 * (cc[a] + nc[a]) + 0.01 * h * o[a] as f64) as f32);
+                ps.vel[i] = o.map(|x| (x as f64 * FILM_SPEED_M_S) as f32);
+                break;
+            }
+            2 => {
+                let w = nbv[k];
+                let mw = walk.material[w] as usize;
+                if walk.absorbs(w, sat[w], rng) {
+                    let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
+                    ps.water_l[i] = left;
+                    if left <= 0.0 {
+                        return Next::Done(Fate::Absorbed);
+                    }
+                }
+            }
+            _ => {
+                let n = nbs[k].expect("porous neighbour");
+                let w = nbv[k];
+                ps.cell[i] = n as u32;
+                let mw = walk.material[w] as usize;
+                if walk.absorbs(w, sat[w], rng) {
+                    let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
+                    ps.water_l[i] = left;
+                    if left <= 0.0 {
+                        return Next::Done(Fate::Absorbed);
+                    }
+                }
+            }
+        }
+    }
+    if fl.time_left <= 0.0 {
+        return Next::Done(Fate::Alive);
+    }
+    // Takes off from where the walk left it.
+    fl.p = ps.pos[i].map(|x| x as f64);
+    fl.v = ps.vel[i].map(|x| x as f64);
+    Next::Fly
 }
 
 /// How many planes of the lattice, from the front, hold no voxel.
@@ -1439,4 +1619,127 @@ pub fn continuum_inputs(state: &mut State, scene: &Scene, time_s: f64) -> Contin
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Simulation;
+
+    /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
+    /// it: same end, position, velocity, time left and substeps, over holes in the wall,
+    /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
+    #[test]
+    fn lanes_fly_the_bits_of_the_single_flight() {
+        #[cfg(target_arch = "x86_64")]
+        if !is_x86_feature_detected!("avx") {
+            return;
+        }
+        let text = r#"
+[patch]
+size = [0.03, 0.04, 0.02]
+h = 0.002
+air_margin = 0.006
+[[layers]]
+material = "lime_plaster"
+thickness = 0.006
+[[layers]]
+material = "brick"
+thickness = 0.014
+[[climate.phases]]
+duration_h = 1.0
+rain_mm_h = 10.0
+[simulation]
+dt = 1.0
+steps = 1
+"#;
+        let mut sim = Simulation::new(Scene::from_toml_str(text, &[]).expect("scene"), 0)
+            .expect("simulation");
+        let mut rng = Rng::new(7, Stream::Walk, 0, 0);
+        let st = &mut sim.state;
+        let lat = &mut st.lattice;
+        for c in 0..lat.occupancy.len() {
+            if rng.uniform() < 0.3 {
+                lat.occupancy[c] = EMPTY;
+            }
+        }
+        let lat = &st.lattice;
+        let walk = Walk {
+            lat,
+            material: &st.voxels.material,
+            flags: &st.voxels.flags,
+            params: &st.moisture.params,
+            tables: &st.moisture.tables,
+            cap_l: [0.0; MATERIAL_COUNT],
+            tries: [1.0; MATERIAL_COUNT],
+            dt: 1.0,
+            clear_below: clear_planes(lat) * lat.nx * lat.ny,
+        };
+        let ext = [
+            lat.nx as f64 * lat.h,
+            lat.ny as f64 * lat.h,
+            lat.nk() as f64 * lat.h,
+        ];
+        let zero = lat.margin as f64 * lat.h;
+        let mut fliers: Vec<Flier> = (0..3000)
+            .map(|k| {
+                let mut u = || rng.uniform();
+                let p = [u() * ext[0], u() * ext[1], u() * ext[2] - zero];
+                let speed = match k % 4 {
+                    0 => 0.0,
+                    1 => 0.3,
+                    2 => 3.0,
+                    _ => 40.0,
+                };
+                let v = [
+                    (u() - 0.5) * speed,
+                    (u() - 0.5) * speed,
+                    (u() - 0.3) * speed,
+                ];
+                let time_left = match k % 7 {
+                    0 => 0.0,
+                    1 => -1.0,
+                    _ => u() * 0.2,
+                };
+                let flights = if k % 11 == 0 {
+                    MAX_FLIGHT_SUBSTEPS - (k as u32 % 3)
+                } else {
+                    0
+                };
+                Flier {
+                    p,
+                    v,
+                    time_left,
+                    flights,
+                }
+            })
+            .collect();
+        let mut single = fliers.clone();
+        let one: Vec<Flight> = single.iter_mut().map(|f| fly(&walk, f)).collect();
+        let mut ends = vec![Flight::Paused; fliers.len()];
+        // SAFETY: the CPU has AVX (checked above).
+        unsafe { fly_lanes(&walk, &mut fliers, &mut ends) };
+        let bits = |f: &Flier| {
+            (
+                f.p.map(f64::to_bits),
+                f.v.map(f64::to_bits),
+                f.time_left.to_bits(),
+                f.flights,
+            )
+        };
+        let mut kinds = [0; 3];
+        for k in 0..fliers.len() {
+            assert_eq!(ends[k], one[k], "flier {k}");
+            assert_eq!(bits(&fliers[k]), bits(&single[k]), "flier {k}");
+            kinds[match one[k] {
+                Flight::Paused => 0,
+                Flight::Left => 1,
+                Flight::Hit { .. } => 2,
+            }] += 1;
+        }
+        assert!(
+            kinds.iter().all(|&n| n > 100),
+            "every ending met: {kinds:?}"
+        );
+    }
 }
