@@ -115,6 +115,15 @@ impl Lattice {
     /// (ix, iy, kz) of a cell index.
     #[inline]
     pub fn coords(&self, cell: usize) -> (usize, usize, usize) {
+        // 32-bit divisions where they suffice (every lattice cell index fits voxels' u32
+        // `cell`): several times faster than 64-bit ones, and this is on hot paths (the
+        // walk's neighbours, the stats row's displacements).
+        if cell <= u32::MAX as usize && self.nx <= u32::MAX as usize && self.ny <= u32::MAX as usize
+        {
+            let (c, nx, ny) = (cell as u32, self.nx as u32, self.ny as u32);
+            let r = c / nx;
+            return ((c - r * nx) as usize, (r % ny) as usize, (r / ny) as usize);
+        }
         let ix = cell % self.nx;
         let r = cell / self.nx;
         (ix, r % self.ny, r / self.ny)

@@ -60,6 +60,15 @@ impl MechanicsSummary {
     }
 }
 
+/// Whole-wall totals of [`Simulation::census`].
+#[derive(Clone, Copy, Debug, Default)]
+struct Census {
+    counts: [u64; MATERIAL_COUNT],
+    held_l: f64,
+    intact_springs: u64,
+    mech: MechanicsSummary,
+}
+
 /// A run: scene, state and timers.
 pub struct Simulation {
     pub scene: Scene,
@@ -353,19 +362,13 @@ impl Simulation {
 
     /// Voxels of each material still in the wall.
     pub fn voxel_counts(&self) -> [u64; MATERIAL_COUNT] {
-        let v = &self.state.voxels;
-        let mut counts = [0u64; MATERIAL_COUNT];
-        for i in 0..v.len() {
-            if v.flags[i] & FALLEN == 0 {
-                counts[v.material[i] as usize] += 1;
-            }
-        }
-        counts
+        self.census().counts
     }
 
     /// Water held in the wall, litres.
     pub fn water_held_l(&self) -> f64 {
-        water::held_l(&self.state.voxels, &self.materials, self.scene.patch.h)
+        self.pool
+            .install(|| water::held_l(&self.state.voxels, &self.materials, self.scene.patch.h))
     }
 
     /// Prescribes the saturation of every voxel (tests, benchmarks, experiments). The water
@@ -428,13 +431,16 @@ impl Simulation {
             ("step".into(), self.step_index as f64),
             ("time_s".into(), self.time_s),
         ];
-        let counts = self.voxel_counts();
+        let census = self.census();
         for m in MaterialId::ALL {
-            row.push((format!("voxels_{}", m.name()), counts[m.index()] as f64));
+            row.push((
+                format!("voxels_{}", m.name()),
+                census.counts[m.index()] as f64,
+            ));
         }
         let e = &self.state.events;
         let w = &self.state.water;
-        row.push(("water_held_l".into(), self.water_held_l()));
+        row.push(("water_held_l".into(), census.held_l));
         row.push(("rain_in_l".into(), w.rain_in_l));
         row.push(("runoff_l".into(), w.runoff_l));
         row.push(("drained_l".into(), w.drained_l));
@@ -443,20 +449,20 @@ impl Simulation {
         row.push(("reacted_l".into(), w.reacted_l));
         row.push(("fallen_water_l".into(), w.fallen_l));
         row.push(("initial_water_l".into(), w.initial_l));
-        row.push(("water_residual_l".into(), self.water_residual_l()));
+        row.push((
+            "water_residual_l".into(),
+            w.residual_l(census.held_l, self.state.particles.water_l()),
+        ));
         row.push((
             "particles_in_flight".into(),
             self.state.particles.len() as f64,
         ));
-        row.push((
-            "springs_intact".into(),
-            self.state.voxels.intact_springs() as f64,
-        ));
+        row.push(("springs_intact".into(), census.intact_springs as f64));
         row.push(("springs_broken".into(), e.springs_broken as f64));
         row.push(("cracks".into(), self.state.cracks.count as f64));
         row.push(("fallen_voxels".into(), e.fallen_voxels as f64));
         row.push(("created_voxels".into(), e.created_voxels as f64));
-        let m = self.mechanics_summary();
+        let m = census.mech;
         row.push(("rust_volume_l".into(), m.rust_volume_l));
         row.push(("ice_volume_l".into(), m.ice_volume_l));
         row.push((
@@ -514,9 +520,18 @@ impl Simulation {
 
     /// Mechanics totals over the voxels in the wall (one parallel pass).
     pub fn mechanics_summary(&self) -> MechanicsSummary {
+        self.census().mech
+    }
+
+    /// The whole-wall totals of the stats row, in one parallel pass over the voxels in fixed
+    /// chunks ([`water::SUM_CHUNK`]) summed in order, so they do not depend on the thread
+    /// count: voxels per material, water held (as [`water::held_l`]), intact springs and the
+    /// mechanics totals.
+    fn census(&self) -> Census {
         use rayon::prelude::*;
         let v = &self.state.voxels;
         let l = &self.state.lattice;
+        let h = self.scene.patch.h;
         let vol_l = l.h.powi(3) * 1000.0;
         let rust = MaterialId::Rust as u8;
         let ice = MaterialId::Ice as u8;
@@ -539,25 +554,46 @@ impl Simulation {
             let c = l.cell_centre(v.cell[i] as usize);
             let p = v.pos[i];
             let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
-            m.max_displacement_m = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            // Squared here, the root of the largest taken at the end (the root is monotonic,
+            // so it is the largest root).
+            m.max_displacement_m = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
             m
         };
-        let pool = &self.pool;
-        // Fixed chunks summed in order: the result does not depend on the thread count.
-        const CHUNK: usize = 1 << 14;
+        let chunk = water::SUM_CHUNK;
         let n = v.len();
-        let parts: Vec<MechanicsSummary> = pool.install(|| {
-            (0..n.div_ceil(CHUNK))
+        let parts: Vec<Census> = self.pool.install(|| {
+            (0..n.div_ceil(chunk))
                 .into_par_iter()
                 .map(|c| {
-                    (c * CHUNK..((c + 1) * CHUNK).min(n))
-                        .fold(MechanicsSummary::default(), |a, i| a.add(&f(i)))
+                    let r = c * chunk..((c + 1) * chunk).min(n);
+                    let mut out = Census {
+                        held_l: water::held_in(v, &self.materials, h, r.clone()),
+                        ..Census::default()
+                    };
+                    for i in r {
+                        if v.flags[i] & FALLEN == 0 {
+                            out.counts[v.material[i] as usize] += 1;
+                        }
+                        out.intact_springs += v.springs[i].count_ones() as u64;
+                        out.mech = out.mech.add(&f(i));
+                    }
+                    out
                 })
                 .collect()
         });
-        parts
-            .iter()
-            .fold(MechanicsSummary::default(), |a, b| a.add(b))
+        let mut total = parts.iter().fold(Census::default(), |mut a, b| {
+            for (x, y) in a.counts.iter_mut().zip(b.counts) {
+                *x += y;
+            }
+            a.held_l += b.held_l;
+            a.intact_springs += b.intact_springs;
+            a.mech = a.mech.add(&b.mech);
+            a
+        });
+        // Each intact spring is a bit at both of its ends.
+        total.intact_springs /= 2;
+        total.mech.max_displacement_m = total.mech.max_displacement_m.sqrt();
+        total
     }
 
     /// The springs as (a, b, intact): voxel ids at each end (each spring once, from the end in

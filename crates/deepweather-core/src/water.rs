@@ -1536,9 +1536,35 @@ fn run_diffusion(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
 
 /// Water held in the wall, litres: Σ s·θ_s·h³ over in-wall voxels, in f64.
 pub fn held_l(voxels: &VoxelSet, materials: &MaterialTable, h: f64) -> f64 {
+    let n = voxels.len();
+    let parts: Vec<f64> = (0..n.div_ceil(SUM_CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            held_in(
+                voxels,
+                materials,
+                h,
+                c * SUM_CHUNK..((c + 1) * SUM_CHUNK).min(n),
+            )
+        })
+        .collect();
+    parts.iter().fold(0.0, |a, b| a + b)
+}
+
+/// Voxels per chunk of the whole-wall sums ([`held_l`], `Simulation::stats`): each chunk is
+/// summed in order, then the chunks in order, so the sums do not depend on the thread count.
+pub const SUM_CHUNK: usize = 1 << 14;
+
+/// Water held by the voxels `range` in the wall, litres, summed in order.
+pub fn held_in(
+    voxels: &VoxelSet,
+    materials: &MaterialTable,
+    h: f64,
+    range: std::ops::Range<usize>,
+) -> f64 {
     let vol_l = h.powi(3) * 1000.0;
     let mut total = 0.0;
-    for i in 0..voxels.len() {
+    for i in range {
         if voxels.flags[i] & FALLEN == 0 {
             total +=
                 voxels.saturation[i] as f64 * materials.by_code(voxels.material[i]).theta_s * vol_l;
