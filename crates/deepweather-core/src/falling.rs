@@ -11,9 +11,10 @@
 //! or stays. A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
 //! removed from the arrays), leave the occupancy lattice, drop their springs (all of which
 //! joined voxels of the piece), and the piece is recorded with the step and time it fell.
-//! After falls the `EXPOSED` flags are refreshed, so what was beneath meets rain and air.
+//! After falls the `EXPOSED` flags of the voxels around the emptied cells are refreshed, so
+//! what was beneath meets rain and air.
 
-use crate::generator::mark_exposed;
+use crate::generator::refresh_exposed;
 use crate::lattice::{EMPTY, NEIGHBOURS};
 use crate::sim::StepContext;
 use crate::springs::{partner, strides};
@@ -61,7 +62,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     } = state;
     solver.sync(voxels);
     let stride = strides(lattice);
-    let mut any = false;
+    let mut emptied: Vec<usize> = Vec::new();
     let loose = std::mem::take(&mut pieces.loose);
     let mut still = Vec::new();
     for piece in loose {
@@ -129,6 +130,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             voxels.springs[vi] = 0;
             voxels.vel[vi] = [0.0; 3];
             lattice.occupancy[voxels.cell[vi] as usize] = EMPTY;
+            emptied.push(voxels.cell[vi] as usize);
         }
         events.fallen_voxels += piece.len() as u64;
         let id = pieces.fallen.len() as u32;
@@ -139,10 +141,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             voxels: piece,
             wall_voxels: voxels.len() as u32,
         });
-        any = true;
     }
     pieces.loose = still;
-    if any {
-        mark_exposed(lattice, voxels);
-    }
+    // What was beneath the fallen voxels meets rain and air.
+    refresh_exposed(lattice, voxels, &emptied);
 }

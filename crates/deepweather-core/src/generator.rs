@@ -345,18 +345,45 @@ pub fn mark_exposed(lattice: &Lattice, voxels: &mut VoxelSet) {
             if flags_src[v] & crate::voxel::FALLEN != 0 {
                 return;
             }
-            let cell = cells[v] as usize;
-            let open = (0..6).any(|k| match lattice.neighbour(cell, k) {
-                None => k == 5 && lattice.margin == 0,
-                Some(n) => {
-                    let w = lattice.occupancy[n];
-                    w == crate::lattice::EMPTY || flags_src[w as usize] & crate::voxel::FALLEN != 0
-                }
-            });
-            if open {
+            if open_to_air(lattice, &flags_src, cells[v] as usize) {
                 *f |= crate::voxel::EXPOSED;
             } else {
                 *f &= !crate::voxel::EXPOSED;
             }
         });
+}
+
+/// Brings the `EXPOSED` flags up to date after the cells `changed` were emptied (falls) or
+/// filled (growth): only the voxels in those cells and in their face neighbours can have
+/// changed. When the flags were those of [`mark_exposed`] before, they are after.
+pub fn refresh_exposed(lattice: &Lattice, voxels: &mut VoxelSet, changed: &[usize]) {
+    for &c in changed {
+        let near = (0..6).filter_map(|k| lattice.neighbour(c, k));
+        for cell in std::iter::once(c).chain(near) {
+            let w = lattice.occupancy[cell];
+            if w == crate::lattice::EMPTY || !voxels.in_wall(w as usize) {
+                continue;
+            }
+            let open = open_to_air(lattice, &voxels.flags, cell);
+            let f = &mut voxels.flags[w as usize];
+            if open {
+                *f |= crate::voxel::EXPOSED;
+            } else {
+                *f &= !crate::voxel::EXPOSED;
+            }
+        }
+    }
+}
+
+/// Whether the voxel in `cell` has a face neighbour cell that is empty or holds a fallen
+/// voxel (`flags`); without an air margin, the front of the lattice is open too.
+#[inline]
+fn open_to_air(lattice: &Lattice, flags: &[u8], cell: usize) -> bool {
+    (0..6).any(|k| match lattice.neighbour(cell, k) {
+        None => k == 5 && lattice.margin == 0,
+        Some(n) => {
+            let w = lattice.occupancy[n];
+            w == crate::lattice::EMPTY || flags[w as usize] & crate::voxel::FALLEN != 0
+        }
+    })
 }

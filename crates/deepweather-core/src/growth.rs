@@ -14,8 +14,9 @@
 //! saturation, and is linked by springs to its in-wall, non-loose neighbours. A converted
 //! `space` voxel keeps its id and position; its water stays (saturation rescaled by
 //! θ_s,space/θ_s,product, capped at 1; any excess is bound by the product and counted in
-//! `water.reacted_l`).
+//! `water.reacted_l`). New voxels in the air update the `EXPOSED` flags around them.
 
+use crate::generator::refresh_exposed;
 use crate::lattice::{opposite, EMPTY, NEIGHBOURS};
 use crate::material::MaterialId;
 use crate::reactions::add_products;
@@ -47,6 +48,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         })
         .collect();
     let mut new_products = Vec::new();
+    let mut filled: Vec<usize> = Vec::new();
     for &v in &candidates {
         let vi = v as usize;
         let cell = voxels.cell[vi] as usize;
@@ -85,6 +87,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             ];
             let id = voxels.push(product, c as u32, pos);
             lattice.occupancy[c] = id;
+            filled.push(c);
             voxels.link_springs(lattice, id);
             // No springs to loose voxels: they no longer interact with the wall.
             for k in 0..NEIGHBOURS {
@@ -124,5 +127,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         solver.seeds.push(child);
     }
     add_products(&mut reactions.products, &new_products);
+    // A new voxel in the air is exposed, and may cover a face of its neighbours.
+    refresh_exposed(lattice, voxels, &filled);
     solver.sync(voxels);
 }

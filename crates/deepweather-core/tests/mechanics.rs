@@ -2,6 +2,7 @@
 //! connectivity, growth and falling. Water transport is not used: saturation is prescribed
 //! directly, as the water stage would leave it.
 
+use deepweather_core::generator::mark_exposed;
 use deepweather_core::lattice::NEIGHBOURS;
 use deepweather_core::material::MaterialId;
 use deepweather_core::voxel::{EXPOSED, FALLEN, FIXED};
@@ -251,6 +252,34 @@ fn voxels_are_conserved_through_growth_and_falls() {
         fell |= e.fallen_voxels > 0;
     }
     assert!(fell, "the test should exercise falls");
+}
+
+/// The `EXPOSED` flags, kept up to date around the cells that falls empty and growth fills,
+/// are every step those a recount over the whole wall gives.
+#[test]
+fn exposed_flags_stay_those_of_a_full_recount() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    for step in 0..120 {
+        wet_pipe(&mut s, 0.045, 0.105);
+        s.step();
+        let mut full = s.state.voxels.clone();
+        mark_exposed(&s.state.lattice, &mut full);
+        let differ = (0..full.len())
+            .filter(|&i| (full.flags[i] ^ s.state.voxels.flags[i]) & EXPOSED != 0)
+            .count();
+        assert_eq!(differ, 0, "step {step}: {differ} voxels");
+    }
+    let e = &s.state.events;
+    assert!(
+        e.fallen_voxels > 0 && e.created_voxels > 0,
+        "the test should exercise falls ({}) and growth into the air ({})",
+        e.fallen_voxels,
+        e.created_voxels
+    );
 }
 
 /// A fixed voxel never moves (DESIGN §11), even next to swelling rust and breaking springs.
