@@ -66,6 +66,33 @@ fn floor(x: f64) -> f64 {
     }
 }
 
+/// Division with remainder by a fixed divisor d ≥ 2 with one 128-bit multiplication instead
+/// of a division: q = ⌊M·a / 2⁶⁴⌋ with M = ⌊(2⁶⁴ − 1)/d⌋ + 1 is exact for every 32-bit a
+/// (Lemire, Kaser & Kurz, "Faster remainder by direct computation", Softw. Pract. Exp. 2019).
+#[derive(Clone, Copy, Debug)]
+pub struct FastDiv {
+    m: u64,
+    d: u32,
+}
+
+impl FastDiv {
+    /// The divider for `d`; `None` for d < 2 or d ≥ 2³².
+    pub fn new(d: usize) -> Option<FastDiv> {
+        let d = u32::try_from(d).ok().filter(|&d| d >= 2)?;
+        Some(FastDiv {
+            m: u64::MAX / d as u64 + 1,
+            d,
+        })
+    }
+
+    /// (a / d, a % d).
+    #[inline]
+    pub fn div_rem(self, a: u32) -> (u32, u32) {
+        let q = ((self.m as u128 * a as u128) >> 64) as u32;
+        (q, a - q * self.d)
+    }
+}
+
 /// The occupancy grid and its geometry.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Lattice {
@@ -191,6 +218,20 @@ impl Lattice {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_division_is_exact() {
+        let mut rng = crate::rng::Rng::new(1, crate::rng::Stream::Generator, 0, 0);
+        for d in (2..200).chain([163, 1000, 4097, 65535, 65536, 1 << 20, u32::MAX as usize]) {
+            let f = FastDiv::new(d).expect("divisor");
+            let edges = [0, 1, d as u32 - 1, d as u32, u32::MAX - 1, u32::MAX];
+            let draws = (0..2000).map(|_| (rng.uniform() * u32::MAX as f64) as u32);
+            for a in edges.into_iter().chain(draws) {
+                assert_eq!(f.div_rem(a), (a / d as u32, a % d as u32), "{a} / {d}");
+            }
+        }
+        assert!(FastDiv::new(1).is_none() && FastDiv::new(1 << 32).is_none());
+    }
 
     #[test]
     fn floor_agrees_with_the_library_one() {

@@ -23,7 +23,7 @@ use rayon::prelude::*;
 
 use crate::calibrate::{derive, MoistureParams, ABSORPTION_TABLE};
 use crate::error::SceneError;
-use crate::lattice::{Lattice, EMPTY, OFFSETS};
+use crate::lattice::{FastDiv, Lattice, EMPTY, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::particles::{ParticleSet, ENTERED, STUCK, WALKING};
 use crate::rng::{Rng, Stream};
@@ -455,6 +455,56 @@ struct Walk<'a> {
     dt: f64,
     /// Cells below this index (the planes in front of the frontmost voxel) are all empty.
     clear_below: usize,
+    /// The walk's hop weights by material pair ([`Hops`]).
+    hops: Hops,
+    /// Dividers by nx and ny for the walk's cell coordinates, where they apply (cell indices
+    /// fit 32 bits, nx, ny ≥ 2).
+    div: Option<(FastDiv, FastDiv)>,
+}
+
+/// Dividers by `lat`'s nx and ny, when every cell index fits 32 bits and both are ≥ 2.
+fn fast_div(lat: &Lattice) -> Option<(FastDiv, FastDiv)> {
+    if lat.occupancy.len() > u32::MAX as usize {
+        return None;
+    }
+    Some((FastDiv::new(lat.nx)?, FastDiv::new(lat.ny)?))
+}
+
+/// What a walking particle sees of a neighbour voxel, by the materials of its cell and the
+/// neighbour's: the hop's conductance (a film: the cell's own g; porous: the harmonic mean of
+/// the two g, as `2·g·g₂/(g + g₂)`; otherwise none) and the kind of hop (2 film, 3 porous,
+/// 0 none), computed once per stage instead of per hop.
+#[derive(Clone, Copy)]
+struct Hops {
+    cond: [[f64; MATERIAL_COUNT]; MATERIAL_COUNT],
+    kind: [u8; MATERIAL_COUNT],
+}
+
+impl Hops {
+    fn new(params: &[MoistureParams]) -> Hops {
+        let mut h = Hops {
+            cond: [[0.0; MATERIAL_COUNT]; MATERIAL_COUNT],
+            kind: [0; MATERIAL_COUNT],
+        };
+        for (m2, p2) in params.iter().enumerate().take(MATERIAL_COUNT) {
+            h.kind[m2] = if p2.film {
+                2
+            } else if p2.porous {
+                3
+            } else {
+                0
+            };
+            for (m, p) in params.iter().enumerate().take(MATERIAL_COUNT) {
+                let (g, g2) = (p.conductance_m2_s, p2.conductance_m2_s);
+                h.cond[m][m2] = match h.kind[m2] {
+                    2 => g,
+                    3 if g + g2 > 0.0 => 2.0 * g * g2 / (g + g2),
+                    _ => 0.0,
+                };
+            }
+        }
+        h
+    }
 }
 
 impl Walk<'_> {
@@ -571,6 +621,8 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         tries,
         dt: ctx.dt,
         clear_below: clear_planes(lattice) * lattice.nx * lattice.ny,
+        hops: Hops::new(&moisture.params),
+        div: fast_div(lattice),
     };
     // Particles move in waves. A flight reads only the geometry, so in each wave every
     // particle in flight flies in parallel until it meets a voxel, leaves or pauses; then, in
@@ -1008,7 +1060,7 @@ fn resume(
         let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
         let mut nbv = [usize::MAX; 6];
         let mut total = 0.0;
-        let nbs = face_neighbours(lat, c);
+        let nbs = face_neighbours(walk, c);
         for k in 0..6 {
             let Some(n) = nbs[k] else {
                 continue;
@@ -1019,19 +1071,9 @@ fn resume(
                     kind[k] = 1;
                 }
                 Some(w) => {
-                    let p2 = &walk.params[walk.material[w] as usize];
-                    if p2.film {
-                        cond[k] = g;
-                        kind[k] = 2;
-                    } else if p2.porous {
-                        let g2 = p2.conductance_m2_s;
-                        cond[k] = if g + g2 > 0.0 {
-                            2.0 * g * g2 / (g + g2)
-                        } else {
-                            0.0
-                        };
-                        kind[k] = 3;
-                    }
+                    let m2 = walk.material[w] as usize;
+                    cond[k] = walk.hops.cond[m][m2];
+                    kind[k] = walk.hops.kind[m2];
                     nbv[k] = w;
                 }
             }
@@ -1124,8 +1166,16 @@ fn clear_planes(lat: &Lattice) -> usize {
 
 /// The 6 face neighbours of `cell` in `lattice::OFFSETS` order (None outside the lattice).
 #[inline]
-fn face_neighbours(lat: &Lattice, cell: usize) -> [Option<usize>; 6] {
-    let (ix, iy, kz) = lat.coords(cell);
+fn face_neighbours(walk: &Walk, cell: usize) -> [Option<usize>; 6] {
+    let lat = walk.lat;
+    let (ix, iy, kz) = match walk.div {
+        Some((dx, dy)) => {
+            let (r, ix) = dx.div_rem(cell as u32);
+            let (kz, iy) = dy.div_rem(r);
+            (ix as usize, iy as usize, kz as usize)
+        }
+        None => lat.coords(cell),
+    };
     let (nx, plane) = (lat.nx, lat.nx * lat.ny);
     [
         (ix + 1 < lat.nx).then(|| cell + 1),
@@ -1700,6 +1750,8 @@ steps = 1
             tries: [1.0; MATERIAL_COUNT],
             dt: 1.0,
             clear_below: clear_planes(lat) * lat.nx * lat.ny,
+            hops: Hops::new(&st.moisture.params),
+            div: fast_div(lat),
         };
         let ext = [
             lat.nx as f64 * lat.h,
