@@ -881,7 +881,11 @@ impl Kernel<'_> {
                     continue;
                 }
                 let mut res = [Lanes::default(); ROWS];
-                if simd {
+                // A plane with a single cell to move is cheaper one cell at a time than as
+                // vectors of four lanes (the same bits either way).
+                let lone =
+                    rows[..nrows].iter().map(|r| r.2.count_ones()).sum::<u32>() <= SCALAR_CELLS;
+                if simd && !lone {
                     #[cfg(target_arch = "x86_64")]
                     {
                         // Rows past `nrows` repeat the first; their results are dropped.
@@ -976,6 +980,10 @@ struct Lanes {
 
 /// Cells per edge of a block with its halo.
 const LOCAL: usize = BLOCK + 2;
+
+/// Planes of one colour with at most this many cells to move are updated with the scalar
+/// kernel rather than the vector one.
+const SCALAR_CELLS: u32 = 1;
 
 /// Cells of one x parity in a row of a [`Local`] buffer.
 const HALF: usize = LOCAL / 2;
