@@ -634,11 +634,9 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
     let mut keep = vec![true; particles.len()];
     let mut counters = moisture.counters;
     let mut trips: Vec<Trip> = Vec::new();
-    let mut flying: Vec<usize> = Vec::new();
-    let mut walking: Vec<usize> = Vec::new();
+    let mut batch: Vec<usize> = Vec::new();
     for i in 0..particles.len() {
-        let f = particles.flags[i];
-        if f & STUCK != 0 {
+        if particles.flags[i] & STUCK != 0 {
             trips.push(Trip::idle());
             continue;
         }
@@ -653,29 +651,26 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             },
             hops: 0,
         });
-        if f & WALKING == 0 {
-            flying.push(i);
-        } else {
-            walking.push(i);
-        }
+        batch.push(i);
     }
     let mut next: Vec<usize> = Vec::new();
-    while !flying.is_empty() || !walking.is_empty() {
-        let flights = fly_all(&walk, &flying, &trips);
-
-        // In particle order: the fliers' results, and (in the first wave) the particles that
-        // were walking when the step began.
-        let (mut a, mut b) = (0, 0);
+    while !batch.is_empty() {
+        // The wave's fliers; in the first wave the others were walking when the step began
+        // (only a particle's own moves change its flags, so they are the same below).
+        let flying: Vec<usize> = batch
+            .iter()
+            .copied()
+            .filter(|&i| particles.flags[i] & WALKING == 0)
+            .collect();
+        let mut flights = fly_all(&walk, &flying, &trips).into_iter();
         next.clear();
-        while a < flying.len() || b < walking.len() {
-            let (i, end) = if b == walking.len() || (a < flying.len() && flying[a] < walking[b]) {
-                a += 1;
-                let (fl, end) = flights[a - 1];
-                trips[flying[a - 1]].fl = fl;
-                (flying[a - 1], Some(end))
+        for &i in &batch {
+            let end = if particles.flags[i] & WALKING == 0 {
+                let (fl, end) = flights.next().expect("one flight per flier");
+                trips[i].fl = fl;
+                Some(end)
             } else {
-                b += 1;
-                (walking[b - 1], None)
+                None
             };
             let trip = &mut trips[i];
             let fate = match resume(&walk, particles, i, trip, end, sat, &mut water.carry_l) {
@@ -696,8 +691,7 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             }
             keep[i] = false;
         }
-        walking.clear();
-        std::mem::swap(&mut flying, &mut next);
+        std::mem::swap(&mut batch, &mut next);
     }
     moisture.counters = counters;
     particles.retain(&keep);
@@ -960,7 +954,7 @@ fn resume(
     ps: &mut ParticleSet,
     i: usize,
     trip: &mut Trip,
-    mut end: Option<Flight>,
+    end: Option<Flight>,
     sat: &mut [f32],
     carry: &mut f64,
 ) -> Next {
@@ -968,7 +962,7 @@ fn resume(
     let h = lat.h;
     let rng = &mut trip.rng;
     let fl = &mut trip.fl;
-    if let Some(end) = end.take() {
+    if let Some(end) = end {
         let (cell, vox, prev) = match end {
             Flight::Paused => {
                 ps.pos[i] = fl.p.map(|x| x as f32);
@@ -993,13 +987,7 @@ fn resume(
                 return Next::Done(Fate::RunOff);
             }
             // Inside a crack: slide down along the obstacle.
-            fl.p = prev;
-            if !slide(walk, &mut fl.p, &mut fl.v) {
-                ps.flags[i] |= STUCK;
-                ps.pos[i] = fl.p.map(|x| x as f32);
-                return Next::Done(Fate::Alive);
-            }
-            return Next::Fly;
+            return slide_on(walk, ps, i, fl, prev);
         }
         // Landing on a porous surface: ponded intake gives it `tries` entries.
         let n = stochastic_round(walk.tries[m], rng);
@@ -1010,31 +998,17 @@ fn resume(
         ps.flags[i] |= ENTERED;
         if mp.film {
             // Film (iron): deposit or run on; it cannot be entered.
-            if walk.absorbs(vox, sat[vox], rng) {
-                let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
-                ps.water_l[i] = left;
-                if left <= 0.0 {
-                    return Next::Done(Fate::Absorbed);
-                }
+            if soak(walk, sat, vox, &mut ps.water_l[i], carry, rng) {
+                return Next::Done(Fate::Absorbed);
             }
-            fl.p = prev;
-            if !slide(walk, &mut fl.p, &mut fl.v) {
-                ps.flags[i] |= STUCK;
-                ps.pos[i] = fl.p.map(|x| x as f32);
-                return Next::Done(Fate::Alive);
-            }
-            return Next::Fly;
+            return slide_on(walk, ps, i, fl, prev);
         }
         ps.tries[i] = n - 1;
         ps.flags[i] |= WALKING;
         ps.cell[i] = cell as u32;
         // Roulette at the cell it lands in.
-        if walk.absorbs(vox, sat[vox], rng) {
-            let left = deposit(&mut sat[vox], walk.cap_l[m], ps.water_l[i], carry);
-            ps.water_l[i] = left;
-            if left <= 0.0 {
-                return Next::Done(Fate::Absorbed);
-            }
+        if soak(walk, sat, vox, &mut ps.water_l[i], carry, rng) {
+            return Next::Done(Fate::Absorbed);
         }
     }
 
@@ -1097,12 +1071,8 @@ fn resume(
                 if ps.tries[i] > 0 {
                     // Back out onto the ponded surface: re-enters the same cell.
                     ps.tries[i] -= 1;
-                    if walk.absorbs(vc, sat[vc], rng) {
-                        let left = deposit(&mut sat[vc], walk.cap_l[m], ps.water_l[i], carry);
-                        ps.water_l[i] = left;
-                        if left <= 0.0 {
-                            return Next::Done(Fate::Absorbed);
-                        }
+                    if soak(walk, sat, vc, &mut ps.water_l[i], carry, rng) {
+                        return Next::Done(Fate::Absorbed);
                     }
                     continue;
                 }
@@ -1118,27 +1088,15 @@ fn resume(
                 break;
             }
             2 => {
-                let w = nbv[k];
-                let mw = walk.material[w] as usize;
-                if walk.absorbs(w, sat[w], rng) {
-                    let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
-                    ps.water_l[i] = left;
-                    if left <= 0.0 {
-                        return Next::Done(Fate::Absorbed);
-                    }
+                if soak(walk, sat, nbv[k], &mut ps.water_l[i], carry, rng) {
+                    return Next::Done(Fate::Absorbed);
                 }
             }
             _ => {
                 let n = nbs[k].expect("porous neighbour");
-                let w = nbv[k];
                 ps.cell[i] = n as u32;
-                let mw = walk.material[w] as usize;
-                if walk.absorbs(w, sat[w], rng) {
-                    let left = deposit(&mut sat[w], walk.cap_l[mw], ps.water_l[i], carry);
-                    ps.water_l[i] = left;
-                    if left <= 0.0 {
-                        return Next::Done(Fate::Absorbed);
-                    }
+                if soak(walk, sat, nbv[k], &mut ps.water_l[i], carry, rng) {
+                    return Next::Done(Fate::Absorbed);
                 }
             }
         }
@@ -1150,6 +1108,41 @@ fn resume(
     fl.p = ps.pos[i].map(|x| x as f64);
     fl.v = ps.vel[i].map(|x| x as f64);
     Next::Fly
+}
+
+/// Russian roulette at voxel `v`; when it absorbs, the particle deposits its water there
+/// (`water`, less what fits). Returns whether the particle is used up.
+#[inline]
+fn soak(
+    walk: &Walk,
+    sat: &mut [f32],
+    v: usize,
+    water: &mut f64,
+    carry: &mut f64,
+    rng: &mut Rng,
+) -> bool {
+    if !walk.absorbs(v, sat[v], rng) {
+        return false;
+    }
+    *water = deposit(
+        &mut sat[v],
+        walk.cap_l[walk.material[v] as usize],
+        *water,
+        carry,
+    );
+    *water <= 0.0
+}
+
+/// Particle `i`, which flew into an obstacle from `prev`, slides down along it: it flies on
+/// from there, or pools (stuck) when the cell below is blocked too.
+fn slide_on(walk: &Walk, ps: &mut ParticleSet, i: usize, fl: &mut Flier, prev: [f64; 3]) -> Next {
+    fl.p = prev;
+    if slide(walk, &mut fl.p, &mut fl.v) {
+        return Next::Fly;
+    }
+    ps.flags[i] |= STUCK;
+    ps.pos[i] = fl.p.map(|x| x as f32);
+    Next::Done(Fate::Alive)
 }
 
 /// How many planes of the lattice, from the front, hold no voxel.
