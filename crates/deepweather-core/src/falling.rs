@@ -10,7 +10,8 @@
 //! blocks it may fall later). A rigid brick ([`crate::rigid`]) never breaks: it falls whole
 //! or stays. A fallen piece's voxels are flagged `FALLEN` (ids are kept; voxels are never
 //! removed from the arrays), leave the occupancy lattice, drop their springs (all of which
-//! joined voxels of the piece), and the piece is recorded with the step and time it fell.
+//! joined voxels of the piece) and take their water (`water.fallen_l`), and the piece is
+//! recorded with the step and time it fell.
 //! After falls the `EXPOSED` flags of the voxels around the emptied cells are refreshed, so
 //! what was beneath meets rain and air.
 
@@ -58,8 +59,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         pieces,
         events,
         rigid,
+        water,
         ..
     } = state;
+    let vol_l = lattice.h.powi(3) * 1000.0;
     solver.sync(voxels);
     let stride = strides(lattice);
     let mut emptied: Vec<usize> = Vec::new();
@@ -126,6 +129,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         };
         for &v in &piece {
             let vi = v as usize;
+            // Its water leaves the wall with it (held water counts voxels in the wall only).
+            water.fallen_l += voxels.saturation[vi] as f64
+                * ctx.materials.by_code(voxels.material[vi]).theta_s
+                * vol_l;
             voxels.flags[vi] = (voxels.flags[vi] | FALLEN) & !LOOSE;
             voxels.springs[vi] = 0;
             voxels.vel[vi] = [0.0; 3];

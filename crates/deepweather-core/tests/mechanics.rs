@@ -282,6 +282,43 @@ fn exposed_flags_stay_those_of_a_full_recount() {
     );
 }
 
+/// The water ledger closes through falls: water in voxels that fall leaves the wall as
+/// `fallen_l` (DESIGN §11).
+#[test]
+fn water_ledger_closes_when_wet_pieces_fall() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    // Wet plaster, so that what falls carries water; booked as initial water.
+    let wet = vec![0.5f32; s.state.voxels.len()];
+    s.set_saturation(&wet).expect("saturation");
+    for step in 0..120 {
+        let mut sat = s.state.voxels.saturation.clone();
+        let v = &s.state.voxels;
+        for (i, x) in sat.iter_mut().enumerate() {
+            let m = v.material[i];
+            if m == MaterialId::Iron as u8 || m == MaterialId::Rust as u8 {
+                *x = 1.0;
+            }
+        }
+        s.set_saturation(&sat).expect("saturation");
+        s.step();
+        let w = &s.state.water;
+        let r = s.water_residual_l();
+        assert!(
+            r.abs() <= 1e-9 * (w.initial_l + w.rain_in_l),
+            "step {step}: residual {r} L"
+        );
+    }
+    assert!(
+        stat(&s, "fallen_voxels") > 0.0,
+        "the test should exercise falls"
+    );
+    assert!(s.state.water.fallen_l > 0.0, "wet voxels fell");
+}
+
 /// A fixed voxel never moves (DESIGN §11), even next to swelling rust and breaking springs.
 #[test]
 fn fixed_voxels_never_move() {
