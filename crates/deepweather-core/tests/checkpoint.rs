@@ -66,3 +66,16 @@ fn damaged_checkpoints_are_refused() {
     let longer = scene(&[("simulation.steps", "99999"), ("simulation.threads", "2")]);
     assert!(Simulation::from_checkpoint(longer, &good, "ck", 1).is_ok());
 }
+
+/// A checkpoint whose lattice has no cells but claims a huge face (found by the `checkpoint`
+/// fuzz target) is refused with an error instead of failing to allocate the rain's columns.
+#[test]
+fn lattice_without_cells_is_refused() {
+    let s = scene(&[("patch.h", "0.01")]);
+    let input = include_bytes!("data/fuzz-lattice-without-cells.bin");
+    let bytes = deepweather_core::checkpoint::frame(&s, &input[1..]);
+    let err = Simulation::from_checkpoint(s, &bytes, "ck", 1)
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("lattice"), "{err}");
+}
