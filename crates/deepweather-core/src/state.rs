@@ -124,11 +124,10 @@ impl State {
         let l = &self.lattice;
         // Every dimension at least one cell: a lattice of no cells could claim any nx·ny
         // (the rain's face columns would then be allocated from it).
-        let cells = l
-            .nz
-            .checked_add(l.margin)
-            .filter(|&k| l.nx > 0 && l.ny > 0 && k > 0)
-            .and_then(|k| l.nx.checked_mul(l.ny)?.checked_mul(k));
+        let cells =
+            l.nz.checked_add(l.margin)
+                .filter(|&k| l.nx > 0 && l.ny > 0 && k > 0)
+                .and_then(|k| l.nx.checked_mul(l.ny)?.checked_mul(k));
         if cells != Some(l.occupancy.len()) {
             return Err(format!(
                 "lattice {}×{}×{} does not match its {} cells",
