@@ -591,6 +591,7 @@ impl Kernel<'_> {
                     buf.pz[li] = p[2];
                     buf.rs[li] = self.rest_scale[v];
                     buf.kself[li] = self.stiff.same[(kv & 0x1F) as usize];
+                    buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
                     if kv & KEY_RIGID != 0 {
                         buf.rigid.push(li as u16);
                     }
@@ -806,6 +807,167 @@ impl Kernel<'_> {
         out
     }
 
+    /// [`Kernel::relax_rows`] with two rows per AVX2 vector: row `2p` in lanes 0–3 and row
+    /// `2p + 1` in lanes 4–7 of the `p`-th vector (the rows' cells are adjacent in the copy,
+    /// each half loaded on its own). Every lane performs the same operations in the same
+    /// order as [`Kernel::relax`], so the same bits; half the instructions of the four-lane
+    /// kernel for the same rows.
+    ///
+    /// # Safety
+    /// As [`Kernel::relax_rows`], and the CPU must have AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    #[allow(clippy::needless_range_loop)]
+    unsafe fn relax_pairs<const P: usize>(
+        &self,
+        buf: &Local,
+        bases: [[usize; 2]; P],
+        par: usize,
+    ) -> [[Lanes; 2]; P] {
+        use std::arch::x86_64::*;
+        // Lanes j to j+3 of `p` in the low half, lanes i to i+3 in the high half (macros, not
+        // functions, so that they are compiled with this function's features).
+        macro_rules! ld {
+            ($p:expr, $j:expr) => {{
+                let [j, i]: [usize; 2] = $j;
+                _mm256_loadu2_m128(($p as *const f32).add(i), ($p as *const f32).add(j))
+            }};
+        }
+        macro_rules! ldi {
+            ($p:expr, $j:expr) => {
+                _mm256_castps_si256(ld!($p, $j))
+            };
+        }
+        let zero = _mm256_setzero_si256();
+        let (px, py, pz, rs) = (
+            buf.px.as_ptr(),
+            buf.py.as_ptr(),
+            buf.pz.as_ptr(),
+            buf.rs.as_ptr(),
+        );
+        let (kp, sp) = (buf.key.as_ptr(), buf.springs.as_ptr());
+        let gone = _mm256_set1_epi32(KEY_GONE as i32);
+        let same_bits = _mm256_set1_epi32(KEY_SAME as i32);
+        let ks = buf.kself.as_ptr();
+        let mut x0 = [_mm256_setzero_ps(); P];
+        let mut x1 = [_mm256_setzero_ps(); P];
+        let mut x2 = [_mm256_setzero_ps(); P];
+        let mut rv = [_mm256_setzero_ps(); P];
+        let mut kv = [zero; P];
+        let mut sv = [zero; P];
+        let mut kself = [_mm256_setzero_ps(); P];
+        let mut f0 = [_mm256_setzero_ps(); P];
+        let mut f1 = [_mm256_setzero_ps(); P];
+        let mut f2 = [_mm256_setzero_ps(); P];
+        let mut ksum = [_mm256_setzero_ps(); P];
+        let mut evals = [zero; P];
+        for r in 0..P {
+            let b = bases[r];
+            x0[r] = ld!(px, b);
+            x1[r] = ld!(py, b);
+            x2[r] = ld!(pz, b);
+            rv[r] = ld!(rs, b);
+            kv[r] = ldi!(kp, b);
+            sv[r] = ldi!(sp, b);
+            kself[r] = ld!(ks, b);
+            f1[r] = ld!(buf.wy.as_ptr(), b);
+        }
+        for k in 0..NEIGHBOURS {
+            let bv = _mm256_set1_epi32(1 << k);
+            let bw = _mm256_set1_epi32(1 << (k ^ 1));
+            let hr = _mm256_set1_ps(self.half_rest[k]);
+            let off = LOCAL_STRIDE[par][k];
+            for r in 0..P {
+                let j = bases[r].map(|b| (b as isize + off) as usize);
+                let kw = ldi!(kp, j);
+                let valid = _mm256_cmpeq_epi32(_mm256_and_si256(kw, gone), zero);
+                let sw = ldi!(sp, j);
+                let intact = _mm256_and_si256(
+                    _mm256_cmpeq_epi32(_mm256_and_si256(sv[r], bv), bv),
+                    _mm256_cmpeq_epi32(_mm256_and_si256(sw, bw), bw),
+                );
+                let rest = _mm256_mul_ps(hr, _mm256_add_ps(rv[r], ld!(rs, j)));
+                // Stiffness as in [`Kernel::relax_rows`].
+                let same = _mm256_cmpeq_epi32(
+                    _mm256_and_si256(_mm256_xor_si256(kv[r], kw), same_bits),
+                    zero,
+                );
+                let mut kk = _mm256_min_ps(kself[r], ld!(ks, j));
+                let im = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_andnot_si256(same, valid)));
+                if im != 0 {
+                    let (mut ka, mut kb, mut kl) = ([0u32; 8], [0u32; 8], [0.0f32; 8]);
+                    _mm256_storeu_si256(ka.as_mut_ptr() as *mut __m256i, kv[r]);
+                    _mm256_storeu_si256(kb.as_mut_ptr() as *mut __m256i, kw);
+                    _mm256_storeu_ps(kl.as_mut_ptr(), kk);
+                    for l in 0..8 {
+                        if im & (1 << l) != 0 {
+                            kl[l] =
+                                self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
+                        }
+                    }
+                    kk = _mm256_loadu_ps(kl.as_ptr());
+                }
+                let d0 = _mm256_sub_ps(ld!(px, j), x0[r]);
+                let d1 = _mm256_sub_ps(ld!(py, j), x1[r]);
+                let d2 = _mm256_sub_ps(ld!(pz, j), x2[r]);
+                let len = _mm256_sqrt_ps(_mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(d0, d0), _mm256_mul_ps(d1, d1)),
+                    _mm256_mul_ps(d2, d2),
+                ));
+                let carries = _mm256_and_ps(
+                    _mm256_castsi256_ps(valid),
+                    _mm256_or_ps(
+                        _mm256_castsi256_ps(intact),
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(len, rest),
+                    ),
+                );
+                // A carrying lane is all ones, −1 as an integer.
+                evals[r] = _mm256_sub_epi32(evals[r], _mm256_castps_si256(carries));
+                let sc = _mm256_and_ps(
+                    carries,
+                    _mm256_div_ps(_mm256_mul_ps(kk, _mm256_sub_ps(len, rest)), len),
+                );
+                f0[r] = _mm256_add_ps(f0[r], _mm256_mul_ps(sc, d0));
+                f1[r] = _mm256_add_ps(f1[r], _mm256_mul_ps(sc, d1));
+                f2[r] = _mm256_add_ps(f2[r], _mm256_mul_ps(sc, d2));
+                ksum[r] = _mm256_add_ps(ksum[r], _mm256_and_ps(carries, kk));
+            }
+        }
+        let mut out = [[Lanes::default(); 2]; P];
+        for r in 0..P {
+            let moves = _mm256_cmp_ps::<_CMP_GT_OQ>(ksum[r], _mm256_setzero_ps());
+            let dx0 = _mm256_and_ps(moves, _mm256_div_ps(f0[r], ksum[r]));
+            let dx1 = _mm256_and_ps(moves, _mm256_div_ps(f1[r], ksum[r]));
+            let dx2 = _mm256_and_ps(moves, _mm256_div_ps(f2[r], ksum[r]));
+            let n = _mm256_sqrt_ps(_mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(dx0, dx0), _mm256_mul_ps(dx1, dx1)),
+                _mm256_mul_ps(dx2, dx2),
+            ));
+            // A lane that does not move keeps its position (x + 0 would turn −0 into +0).
+            macro_rules! keep {
+                ($x:expr, $d:expr) => {
+                    _mm256_or_ps(
+                        _mm256_and_ps(moves, _mm256_add_ps($x, $d)),
+                        _mm256_andnot_ps(moves, $x),
+                    )
+                };
+            }
+            let [lo, hi] = &mut out[r];
+            for a in 0..3 {
+                let v = keep!([x0[r], x1[r], x2[r]][a], [dx0, dx1, dx2][a]);
+                _mm256_storeu2_m128(hi.p[a].as_mut_ptr(), lo.p[a].as_mut_ptr(), v);
+            }
+            _mm256_storeu2_m128(hi.n.as_mut_ptr(), lo.n.as_mut_ptr(), n);
+            _mm256_storeu2_m128i(
+                hi.evals.as_mut_ptr() as *mut __m128i,
+                lo.evals.as_mut_ptr() as *mut __m128i,
+                evals[r],
+            );
+        }
+        out
+    }
+
     /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
     /// sweep over the block, parity colour by parity colour, each in lattice order, on an
     /// up-to-date cell-indexed copy of the block and its halo in `buf` ([`Kernel::fill`]);
@@ -816,19 +978,26 @@ impl Kernel<'_> {
             // SAFETY: the features were detected at run time.
             return unsafe { self.sweep_block_wide(b, keep_moved, buf) };
         }
-        self.sweep_block_with(b, keep_moved, buf)
+        self.sweep_block_with::<false>(b, keep_moved, buf)
     }
 
-    /// [`Kernel::sweep_block_with`] compiled for AVX-512 (VL): the same SSE2 operations in
-    /// VEX/EVEX form, with 32 vector registers, so the same bits.
+    /// [`Kernel::sweep_block_with`] compiled for AVX-512 (VL): the same operations in VEX/EVEX
+    /// form, with 32 vector registers, two rows per AVX2 vector ([`Kernel::relax_pairs`]),
+    /// so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn sweep_block_wide(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
-        self.sweep_block_with(b, keep_moved, buf)
+        self.sweep_block_with::<true>(b, keep_moved, buf)
     }
 
+    /// The sweep; `WIDE`: compiled with AVX2 (only called where the CPU has it).
     #[inline(always)]
-    fn sweep_block_with(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
+    fn sweep_block_with<const WIDE: bool>(
+        &self,
+        b: usize,
+        keep_moved: bool,
+        buf: &mut Local,
+    ) -> BlockOut {
         let l = self.lattice;
         let (bx, by, bz) = self.blocks.coords(b);
         let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
@@ -868,9 +1037,6 @@ impl Kernel<'_> {
                             continue;
                         }
                         movable |= 1 << lane;
-                        // Gravity and k_same, needed only where a voxel is updated.
-                        let v = buf.id[li] as usize;
-                        buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
                     }
                     if movable != 0 {
                         rows[nrows] = (iy, base, movable);
@@ -895,7 +1061,20 @@ impl Kernel<'_> {
                         }
                         // SAFETY: every base and its neighbours lie in the padded buffer.
                         res = unsafe {
-                            if nrows > 2 {
+                            if WIDE {
+                                let q = if nrows > 2 {
+                                    self.relax_pairs::<2>(
+                                        buf,
+                                        [[bases[0], bases[1]], [bases[2], bases[3]]],
+                                        par,
+                                    )
+                                } else {
+                                    let one =
+                                        self.relax_pairs::<1>(buf, [[bases[0], bases[1]]], par);
+                                    [one[0], [Lanes::default(); 2]]
+                                };
+                                [q[0][0], q[0][1], q[1][0], q[1][1]]
+                            } else if nrows > 2 {
                                 self.relax_rows::<4>(buf, bases, par)
                             } else {
                                 let two = self.relax_rows::<2>(buf, [bases[0], bases[1]], par);
@@ -1030,8 +1209,8 @@ struct Local {
     pz: Vec<f32>,
     /// Rest-length scale.
     rs: Vec<f32>,
-    /// Gravity on the voxel, −m·g (N, along y): set for the cells being updated only
-    /// (stale elsewhere, never read there).
+    /// Gravity on the voxel, −m·g (N, along y), set by [`Kernel::fill`] (stale in gone
+    /// cells, never read there).
     wy: Vec<f32>,
     /// k_same of the cell's mechanical material, damaged when the cell is (N/m).
     kself: Vec<f32>,
@@ -1373,12 +1552,21 @@ mod tests {
         kern.relax_rows::<4>(buf, bases, par)
     }
 
+    /// The eight-lane kernel as [`Kernel::sweep_block_wide`] calls it for four rows.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn rows_pairs(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
+        let q = kern.relax_pairs::<2>(buf, [[b[0], b[1]], [b[2], b[3]]], par);
+        [q[0][0], q[0][1], q[1][0], q[1][1]]
+    }
+
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn the_vector_kernel_gives_the_bits_of_the_scalar_one() {
         let wide = is_x86_feature_detected!("avx512f")
             && is_x86_feature_detected!("avx512vl")
             && is_x86_feature_detected!("avx2");
+        let avx2 = is_x86_feature_detected!("avx2");
         let h = 0.01f32;
         let materials = MaterialTable::default();
         let pairs = PairTable::new(&materials, &MechanicsParams::default(), h as f64);
@@ -1421,9 +1609,16 @@ mod tests {
                     let par = (1 + cx) & 1;
                     // SAFETY: the bases are inner cells of the padded buffer.
                     let rows = unsafe { kern.relax_rows::<4>(&buf, bases, par) };
+                    let mut others = Vec::new();
                     if wide {
                         // SAFETY: as above, and the features were detected.
-                        let w = unsafe { rows_wide(&kern, &buf, bases, par) };
+                        others.push(unsafe { rows_wide(&kern, &buf, bases, par) });
+                    }
+                    if avx2 {
+                        // SAFETY: as above.
+                        others.push(unsafe { rows_pairs(&kern, &buf, bases, par) });
+                    }
+                    for w in others {
                         for r in 0..4 {
                             assert_eq!(
                                 w[r].p.map(|a| a.map(f32::to_bits)),
