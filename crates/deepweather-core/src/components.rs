@@ -11,6 +11,8 @@
 //! the slabbing. On a wall, where rows are a few long runs, this does a few operations per
 //! run instead of 13 neighbour tests per voxel.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// A run of equal non-zero value in one x-row: cells [x0, x1).
@@ -293,20 +295,29 @@ where
         }
         id[r] = id[root];
     }
-    // 5. Paint the runs, plane by plane in parallel.
-    let mut labels = vec![0u32; grid.len()];
-    labels
+    // 5. Paint the runs and the gaps between them (0), plane by plane in parallel, into
+    // memory not zeroed first: every cell is written once.
+    let mut labels: Vec<u32> = Vec::with_capacity(grid.len());
+    labels.spare_capacity_mut()[..grid.len()]
         .par_chunks_mut(plane)
         .enumerate()
         .for_each(|(z, out)| {
-            for y in 0..ny {
+            for (y, line) in out.chunks_mut(nx).enumerate() {
                 let (a0, a1) = row(y, z);
+                let mut x = 0;
                 for r in a0..a1 {
                     let run = runs[r];
-                    out[y * nx + run.x0 as usize..y * nx + run.x1 as usize].fill(id[r]);
+                    let (x0, x1) = (run.x0 as usize, run.x1 as usize);
+                    line[x..x0].fill(MaybeUninit::new(0));
+                    line[x0..x1].fill(MaybeUninit::new(id[r]));
+                    x = x1;
                 }
+                line[x..].fill(MaybeUninit::new(0));
             }
         });
+    // SAFETY: the planes cover the grid and every cell of every row was written above (the
+    // runs of a row are disjoint and ascending in x).
+    unsafe { labels.set_len(grid.len()) };
     Labels { labels, count }
 }
 
