@@ -129,11 +129,13 @@ impl State {
                 .filter(|&k| l.nx > 0 && l.ny > 0 && k > 0)
                 .and_then(|k| l.nx.checked_mul(l.ny)?.checked_mul(k));
         if cells != Some(l.occupancy.len()) {
+            // nz and margin apart: their sum may overflow.
             return Err(format!(
-                "lattice {}×{}×{} does not match its {} cells",
+                "lattice {}×{}×({} + {} margin) does not match its {} cells",
                 l.nx,
                 l.ny,
-                l.nz + l.margin,
+                l.nz,
+                l.margin,
                 l.occupancy.len()
             ));
         }

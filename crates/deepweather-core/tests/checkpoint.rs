@@ -79,3 +79,17 @@ fn lattice_without_cells_is_refused() {
         .expect("refused");
     assert!(err.to_string().contains("lattice"), "{err}");
 }
+
+/// A checkpoint whose lattice depth and margin overflow when added (found by the `checkpoint`
+/// fuzz target) is refused with an error naming both, instead of panicking while the error is
+/// written (the test profile checks overflow).
+#[test]
+fn lattice_whose_depth_overflows_is_refused() {
+    let s = scene(&[("patch.h", "0.01")]);
+    let input = include_bytes!("data/fuzz-lattice-dims-overflow.bin");
+    let bytes = deepweather_core::checkpoint::frame(&s, &input[1..]);
+    let err = Simulation::from_checkpoint(s, &bytes, "ck", 1)
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("margin) does not match"), "{err}");
+}
