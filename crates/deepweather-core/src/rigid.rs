@@ -218,7 +218,7 @@ impl RigidSet {
 
     /// One rigid update of each brick in `bricks` (see the module doc). Moved bricks' boundary
     /// voxels are appended to `moved`; every voxel of a moved brick is recorded as touched in
-    /// this step (`touched`, `solver.touch`, `solver.touched_start`).
+    /// this step (`touched`, `solver.touch`, its start position in `voxels.vel`).
     #[allow(clippy::too_many_arguments)]
     pub fn relax(
         &mut self,
@@ -256,7 +256,9 @@ impl RigidSet {
                 if solver.touch[vi] != step_stamp {
                     solver.touch[vi] = step_stamp;
                     touched.push(v);
-                    solver.touched_start.push(voxels.pos[vi]);
+                    // The start position, parked in the velocity until the stage's end
+                    // (springs::run).
+                    voxels.vel[vi] = voxels.pos[vi];
                 }
             }
             write_pose(lattice, voxels, &brick.voxels, &pose);

@@ -493,8 +493,9 @@ impl<T> Shared<T> {
 /// What one block's sweep produced.
 #[derive(Default)]
 struct BlockOut {
-    /// Voxels updated for the first time this step, with their start positions.
-    touched: Vec<(u32, [f32; 3])>,
+    /// Voxels updated for the first time this step (their start positions are parked in
+    /// their velocity, see [`Kernel::start`]).
+    touched: Vec<u32>,
     /// Voxels of rigid bricks met in the block (relaxed with their brick).
     rigid: Vec<u32>,
     /// Voxels whose update was not finite (left where they were).
@@ -517,6 +518,9 @@ struct Kernel<'a> {
     piece: &'a [u32],
     rest_scale: &'a [f32],
     pos: Shared<[f32; 3]>,
+    /// The voxels' velocities, which hold, from a voxel's first update in the stage to the
+    /// stage's end, its position at the start of the step (instead of a list to sort).
+    start: Shared<[f32; 3]>,
     touch: Shared<u32>,
     stiff: &'a Stiffness,
     mass: [f32; MATERIAL_COUNT],
@@ -682,7 +686,8 @@ impl Kernel<'_> {
         buf: &Local,
         bases: [usize; R],
         par: usize,
-    ) -> [Lanes; R] {
+        out: &mut [Lanes],
+    ) {
         use std::arch::x86_64::*;
         // Lanes j to j+3 of `p`.
         #[inline(always)]
@@ -784,7 +789,6 @@ impl Kernel<'_> {
                 ksum[r] = _mm_add_ps(ksum[r], _mm_and_ps(carries, kk));
             }
         }
-        let mut out = [Lanes::default(); R];
         for r in 0..R {
             let moves = _mm_cmpgt_ps(ksum[r], _mm_setzero_ps());
             let dx0 = _mm_and_ps(moves, _mm_div_ps(f0[r], ksum[r]));
@@ -804,7 +808,6 @@ impl Kernel<'_> {
             _mm_storeu_ps(out[r].n.as_mut_ptr(), n);
             _mm_storeu_si128(out[r].evals.as_mut_ptr() as *mut __m128i, evals[r]);
         }
-        out
     }
 
     /// [`Kernel::relax_rows`] with two rows per AVX2 vector: row `2p` in lanes 0–3 and row
@@ -824,7 +827,8 @@ impl Kernel<'_> {
         buf: &Local,
         bases: [[usize; 2]; P],
         par: usize,
-    ) -> [[Lanes; 2]; P] {
+        out: &mut [Lanes],
+    ) {
         use std::arch::x86_64::*;
         // Lanes j to j+3 of `p` in the low half, lanes i to i+3 in the high half (macros, not
         // functions, so that they are compiled with this function's features).
@@ -934,7 +938,6 @@ impl Kernel<'_> {
                 ksum[r] = _mm256_add_ps(ksum[r], _mm256_and_ps(carries, kk));
             }
         }
-        let mut out = [[Lanes::default(); 2]; P];
         for r in 0..P {
             let moves = _mm256_cmp_ps::<_CMP_GT_OQ>(ksum[r], _mm256_setzero_ps());
             let dx0 = _mm256_and_ps(moves, _mm256_div_ps(f0[r], ksum[r]));
@@ -953,7 +956,9 @@ impl Kernel<'_> {
                     )
                 };
             }
-            let [lo, hi] = &mut out[r];
+            let [lo, hi] = &mut out[2 * r..2 * r + 2] else {
+                unreachable!("two rows per vector")
+            };
             for a in 0..3 {
                 let v = keep!([x0[r], x1[r], x2[r]][a], [dx0, dx1, dx2][a]);
                 _mm256_storeu2_m128(hi.p[a].as_mut_ptr(), lo.p[a].as_mut_ptr(), v);
@@ -965,7 +970,6 @@ impl Kernel<'_> {
                 evals[r],
             );
         }
-        out
     }
 
     /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
@@ -1010,6 +1014,9 @@ impl Kernel<'_> {
         let cells = self.blocks.cells(b);
         let mut out = BlockOut::default();
         const ROWS: usize = BLOCK / 2;
+        // The kernels' results for the rows of a plane; only the lanes of cells being moved
+        // are read, and those are written for every plane.
+        let mut res = [Lanes::default(); ROWS];
         for colour in 0..8 {
             let cx = colour & 1;
             // The x parity of the colour's cells: local lx = 1 + cx + 2·lane.
@@ -1046,7 +1053,6 @@ impl Kernel<'_> {
                 if nrows == 0 {
                     continue;
                 }
-                let mut res = [Lanes::default(); ROWS];
                 // A plane with a single cell to move is cheaper one cell at a time than as
                 // vectors of four lanes (the same bits either way).
                 let lone =
@@ -1060,27 +1066,19 @@ impl Kernel<'_> {
                             bases[r] = row.1;
                         }
                         // SAFETY: every base and its neighbours lie in the padded buffer.
-                        res = unsafe {
-                            if WIDE {
-                                let q = if nrows > 2 {
-                                    self.relax_pairs::<2>(
-                                        buf,
-                                        [[bases[0], bases[1]], [bases[2], bases[3]]],
-                                        par,
-                                    )
-                                } else {
-                                    let one =
-                                        self.relax_pairs::<1>(buf, [[bases[0], bases[1]]], par);
-                                    [one[0], [Lanes::default(); 2]]
-                                };
-                                [q[0][0], q[0][1], q[1][0], q[1][1]]
-                            } else if nrows > 2 {
-                                self.relax_rows::<4>(buf, bases, par)
-                            } else {
-                                let two = self.relax_rows::<2>(buf, [bases[0], bases[1]], par);
-                                [two[0], two[1], Lanes::default(), Lanes::default()]
+                        unsafe {
+                            let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
+                            match (WIDE, nrows > 2) {
+                                (true, true) => self.relax_pairs::<2>(buf, pairs, par, &mut res),
+                                (true, false) => {
+                                    self.relax_pairs::<1>(buf, [pairs[0]], par, &mut res)
+                                }
+                                (false, true) => self.relax_rows::<4>(buf, bases, par, &mut res),
+                                (false, false) => {
+                                    self.relax_rows::<2>(buf, pairs[0], par, &mut res)
+                                }
                             }
-                        };
+                        }
                     }
                 } else {
                     for (r, &(_, base, movable)) in rows[..nrows].iter().enumerate() {
@@ -1130,7 +1128,8 @@ impl Kernel<'_> {
                             let t = self.touch.0.add(v);
                             if *t != self.step_stamp {
                                 *t = self.step_stamp;
-                                out.touched.push((v as u32, old));
+                                *self.start.0.add(v) = old;
+                                out.touched.push(v as u32);
                             }
                             *self.pos.0.add(v) = p;
                         }
@@ -1159,6 +1158,10 @@ struct Lanes {
 
 /// Cells per edge of a block with its halo.
 const LOCAL: usize = BLOCK + 2;
+
+/// The touched list is sorted when it holds fewer than one voxel in this many, and read off
+/// the step stamps otherwise.
+const TOUCHED_SCAN: usize = 16;
 
 /// Planes of one colour with at most this many cells to move are updated with the scalar
 /// kernel rather than the vector one.
@@ -1260,6 +1263,12 @@ impl Local {
             rigid: Vec::new(),
         }
     }
+}
+
+thread_local! {
+    /// The block copy of a worker thread for the blocks whose copy is not kept, reused from
+    /// block to block ([`Kernel::fill`] writes all that a sweep reads).
+    static SCRATCH: std::cell::RefCell<Option<Box<Local>>> = const { std::cell::RefCell::new(None) };
 }
 
 /// Runs the springs stage for one step.
@@ -1366,6 +1375,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     piece: &voxels.piece,
                     rest_scale: &solver.rest_scale,
                     pos: Shared(voxels.pos.as_mut_ptr()),
+                    start: Shared(voxels.vel.as_mut_ptr()),
                     touch: Shared(solver.touch.as_mut_ptr()),
                     stiff: &stiff,
                     mass: pairs.mass,
@@ -1379,9 +1389,9 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 blocks
                     .par_iter()
                     .zip(slots.par_iter())
-                    .map_init(Local::new, |scratch, (&b, &slot)| {
+                    .map(|(&b, &slot)| {
                         let b = b as usize;
-                        let buf = match slot {
+                        match slot {
                             // SAFETY: distinct blocks have distinct slots, and `pool` is not
                             // otherwise used during the pass.
                             Some((s, fresh)) => {
@@ -1391,14 +1401,14 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                                 } else {
                                     kern.refresh(buf);
                                 }
-                                buf
+                                kern.sweep_block(b, last, buf)
                             }
-                            None => {
-                                kern.fill(b, scratch);
-                                scratch
-                            }
-                        };
-                        kern.sweep_block(b, last, buf)
+                            None => SCRATCH.with_borrow_mut(|scratch| {
+                                let buf = scratch.get_or_insert_with(|| Box::new(Local::new()));
+                                kern.fill(b, buf);
+                                kern.sweep_block(b, last, buf)
+                            }),
+                        }
                     })
                     .collect()
             };
@@ -1406,10 +1416,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 grid.mark_sources(b as usize, &o.moved);
                 updates += o.updates;
                 evals += o.evals;
-                for (v, p) in o.touched {
-                    touched.push(v);
-                    solver.touched_start.push(p);
-                }
+                touched.extend_from_slice(&o.touched);
                 for v in o.bad {
                     solver.report_nonfinite("springs", ctx.step, v);
                 }
@@ -1452,12 +1459,33 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     solver.blocks = Some(grid);
     solver.cache = cache;
 
-    // Velocities: the displacement over the step for updated voxels, zero for the rest.
-    // Each voxel is written once (`prev` and `touched` hold distinct voxels, and a voxel of
-    // `prev` is written only when it is not in `touched`), so the writes run in parallel.
+    // `touched` ascending for breakage: sorted when short, else read off the stamps in
+    // voxel order (a pass over 4 bytes per voxel instead of a sort; the same list).
+    let n = voxels.len();
+    if touched.len() * TOUCHED_SCAN < n {
+        touched.par_sort_unstable();
+    } else {
+        touched = solver.touch[..n]
+            .par_chunks(1 << 16)
+            .enumerate()
+            .flat_map_iter(|(c, chunk)| {
+                chunk
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &t)| t == step_stamp)
+                    .map(move |(i, _)| ((c << 16) + i) as u32)
+            })
+            .collect();
+    }
+    // Velocities: the displacement over the step for updated voxels (from the start positions
+    // parked in `vel`), zero for the rest. Each voxel is written once (`prev` and `touched`
+    // hold distinct voxels, and a voxel of `prev` is written only when it is not in
+    // `touched`), so the writes run in parallel.
     let dt = ctx.dt as f32;
+    let vel = &mut voxels.vel;
+    solver.touched_start = touched.par_iter().map(|&v| vel[v as usize]).collect();
     {
-        let vel = Shared(voxels.vel.as_mut_ptr());
+        let vel = Shared(vel.as_mut_ptr());
         let (touch, pos, start) = (&solver.touch, &voxels.pos, &solver.touched_start);
         prev.par_iter().with_min_len(4096).for_each(|&v| {
             if touch[v as usize] != step_stamp {
@@ -1478,11 +1506,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 };
             });
     }
-    // Keep `touched` ascending for breakage, with the start positions alongside.
-    let mut order: Vec<usize> = (0..touched.len()).collect();
-    order.par_sort_unstable_by_key(|&i| touched[i]);
-    solver.touched_start = order.par_iter().map(|&i| solver.touched_start[i]).collect();
-    solver.touched = order.par_iter().map(|&i| touched[i]).collect();
+    solver.touched = touched;
     solver.prev_touched = prev;
 }
 
@@ -1549,15 +1573,18 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4], par: usize) -> [Lanes; 4] {
-        kern.relax_rows::<4>(buf, bases, par)
+        let mut out = [Lanes::default(); 4];
+        kern.relax_rows::<4>(buf, bases, par, &mut out);
+        out
     }
 
     /// The eight-lane kernel as [`Kernel::sweep_block_wide`] calls it for four rows.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn rows_pairs(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
-        let q = kern.relax_pairs::<2>(buf, [[b[0], b[1]], [b[2], b[3]]], par);
-        [q[0][0], q[0][1], q[1][0], q[1][1]]
+        let mut out = [Lanes::default(); 4];
+        kern.relax_pairs::<2>(buf, [[b[0], b[1]], [b[2], b[3]]], par, &mut out);
+        out
     }
 
     #[test]
@@ -1586,6 +1613,7 @@ mod tests {
             piece: &[],
             rest_scale: &[],
             pos: Shared(std::ptr::null_mut()),
+            start: Shared(std::ptr::null_mut()),
             touch: Shared(std::ptr::null_mut()),
             stiff: &stiff,
             mass: pairs.mass,
@@ -1608,7 +1636,8 @@ mod tests {
                         std::array::from_fn(|r| local_index(1 + cx, 1 + 2 * r, lz));
                     let par = (1 + cx) & 1;
                     // SAFETY: the bases are inner cells of the padded buffer.
-                    let rows = unsafe { kern.relax_rows::<4>(&buf, bases, par) };
+                    let mut rows = [Lanes::default(); 4];
+                    unsafe { kern.relax_rows::<4>(&buf, bases, par, &mut rows) };
                     let mut others = Vec::new();
                     if wide {
                         // SAFETY: as above, and the features were detected.
