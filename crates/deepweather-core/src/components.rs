@@ -120,6 +120,29 @@ fn unite_rows<T: Copy + PartialEq>(
     }
 }
 
+/// The end of the run of `v` in `row` from `x` on (the first index ≥ x whose cell differs, or
+/// the row's length): sixteen cells at a time, as a bit mask of the cells that differ, which
+/// the compiler turns into vector compares.
+#[inline]
+fn run_end<T: Copy + PartialEq>(row: &[T], mut x: usize, v: T) -> usize {
+    const W: usize = 16;
+    while x + W <= row.len() {
+        let cells: &[T; W] = row[x..x + W].try_into().expect("W cells");
+        let mut differ = 0u32;
+        for (i, &c) in cells.iter().enumerate() {
+            differ |= ((c != v) as u32) << i;
+        }
+        if differ != 0 {
+            return x + differ.trailing_zeros() as usize;
+        }
+        x += W;
+    }
+    while x < row.len() && row[x] == v {
+        x += 1;
+    }
+    x
+}
+
 /// Labels the connected components of `grid` (dims `[nx, ny, nz]`, index x + nx·(y + ny·z)):
 /// cells of equal value ≠ `T::default()` that touch under `conn` form one component.
 pub fn label<T>(grid: &[T], dims: [usize; 3], conn: Connectivity) -> Labels
@@ -153,13 +176,11 @@ where
                 while x < nx {
                     let v = row[x];
                     if v == bg {
-                        x += 1;
+                        x = run_end(row, x, v);
                         continue;
                     }
                     let x0 = x;
-                    while x < nx && row[x] == v {
-                        x += 1;
-                    }
+                    x = run_end(row, x, v);
                     runs.push(Run {
                         x0: x0 as u32,
                         x1: x as u32,
