@@ -239,6 +239,9 @@ def material_grid(sim: Simulation) -> np.ndarray:
 def peer_components(grid: np.ndarray, repeats: int = 5) -> list[dict]:
     import cc3d
 
+    # A labelling takes ~2 ms, the order of this machine's scheduling noise: best of at least
+    # 20 for each side.
+    repeats = max(repeats, 20)
     rows = []
     for conn in (6, 26):
         t_ours, (ours, n_ours) = _best(lambda: _core.connected_components(grid, conn), repeats)
