@@ -67,17 +67,23 @@ fn damaged_checkpoints_are_refused() {
     assert!(Simulation::from_checkpoint(longer, &good, "ck", 1).is_ok());
 }
 
+/// The error loading a fuzz target's input, framed as the `checkpoint` fuzz target frames
+/// inputs whose first byte is odd (a valid header before the payload).
+fn fuzz_input_error(input: &[u8]) -> String {
+    let s = scene(&[("patch.h", "0.01")]);
+    let bytes = deepweather_core::checkpoint::frame(&s, &input[1..]);
+    Simulation::from_checkpoint(s, &bytes, "ck", 1)
+        .err()
+        .expect("refused")
+        .to_string()
+}
+
 /// A checkpoint whose lattice has no cells but claims a huge face (found by the `checkpoint`
 /// fuzz target) is refused with an error instead of failing to allocate the rain's columns.
 #[test]
 fn lattice_without_cells_is_refused() {
-    let s = scene(&[("patch.h", "0.01")]);
-    let input = include_bytes!("data/fuzz-lattice-without-cells.bin");
-    let bytes = deepweather_core::checkpoint::frame(&s, &input[1..]);
-    let err = Simulation::from_checkpoint(s, &bytes, "ck", 1)
-        .err()
-        .expect("refused");
-    assert!(err.to_string().contains("lattice"), "{err}");
+    let err = fuzz_input_error(include_bytes!("data/fuzz-lattice-without-cells.bin"));
+    assert!(err.contains("lattice"), "{err}");
 }
 
 /// A checkpoint whose lattice depth and margin overflow when added (found by the `checkpoint`
@@ -85,11 +91,6 @@ fn lattice_without_cells_is_refused() {
 /// written (the test profile checks overflow).
 #[test]
 fn lattice_whose_depth_overflows_is_refused() {
-    let s = scene(&[("patch.h", "0.01")]);
-    let input = include_bytes!("data/fuzz-lattice-dims-overflow.bin");
-    let bytes = deepweather_core::checkpoint::frame(&s, &input[1..]);
-    let err = Simulation::from_checkpoint(s, &bytes, "ck", 1)
-        .err()
-        .expect("refused");
-    assert!(err.to_string().contains("margin) does not match"), "{err}");
+    let err = fuzz_input_error(include_bytes!("data/fuzz-lattice-dims-overflow.bin"));
+    assert!(err.contains("margin) does not match"), "{err}");
 }
