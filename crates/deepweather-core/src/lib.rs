@@ -49,6 +49,7 @@ pub mod material;
 pub mod mesh;
 pub mod numerics;
 pub mod particles;
+pub mod phases;
 pub mod reactions;
 pub mod rigid;
 pub mod rng;

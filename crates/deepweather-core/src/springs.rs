@@ -27,6 +27,7 @@ use rayon::prelude::*;
 use crate::blocks::{BlockGrid, CellMask, BLOCK};
 use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
+use crate::phases;
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 use crate::state::State;
@@ -1355,63 +1356,64 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             let (x, y, z) = grid.coords(b as usize);
             by_colour[(x & 1) | (y & 1) << 1 | (z & 1) << 2].push(b);
         }
-        for blocks in &by_colour {
-            // Copies are kept for blocks that may be swept again later in the step: not in
-            // the last sweep, nor in the first (on the first step every block is swept once,
-            // and most converge at once), each block its own slot, so the workers of the
-            // pass share the pool.
-            let slots: Vec<Option<(usize, bool)>> = blocks
-                .iter()
-                .map(|&b| cache.slot_for(b as usize, sweep > 0 && !last))
-                .collect();
-            let pool = Shared(cache.pool.as_mut_ptr());
-            let outs: Vec<BlockOut> = {
-                let kern = Kernel {
-                    lattice,
-                    blocks: &grid,
-                    key: &key,
-                    springs: &voxels.springs,
-                    material: &voxels.material,
-                    piece: &voxels.piece,
-                    rest_scale: &solver.rest_scale,
-                    pos: Shared(voxels.pos.as_mut_ptr()),
-                    start: Shared(voxels.vel.as_mut_ptr()),
-                    touch: Shared(solver.touch.as_mut_ptr()),
-                    stiff: &stiff,
-                    mass: pairs.mass,
-                    half_rest,
-                    wide_pieces,
-                    g,
-                    tol,
-                    step_stamp,
-                    wide_isa,
-                };
+        // Copies are kept for blocks that may be swept again later in the step: not in the
+        // last sweep, nor in the first (on the first step every block is swept once, and most
+        // converge at once), each block its own slot, so the workers of a pass share the pool.
+        let slots: Vec<Vec<Option<(usize, bool)>>> = by_colour
+            .iter()
+            .map(|blocks| {
                 blocks
-                    .par_iter()
-                    .zip(slots.par_iter())
-                    .map(|(&b, &slot)| {
-                        let b = b as usize;
-                        match slot {
-                            // SAFETY: distinct blocks have distinct slots, and `pool` is not
-                            // otherwise used during the pass.
-                            Some((s, fresh)) => {
-                                let buf = unsafe { &mut *pool.at(s) };
-                                if fresh {
-                                    kern.fill(b, buf);
-                                } else {
-                                    kern.refresh(buf);
-                                }
-                                kern.sweep_block(b, last, buf)
-                            }
-                            None => SCRATCH.with_borrow_mut(|scratch| {
-                                let buf = scratch.get_or_insert_with(|| Box::new(Local::new()));
-                                kern.fill(b, buf);
-                                kern.sweep_block(b, last, buf)
-                            }),
-                        }
-                    })
+                    .iter()
+                    .map(|&b| cache.slot_for(b as usize, sweep > 0 && !last))
                     .collect()
-            };
+            })
+            .collect();
+        let pool = Shared(cache.pool.as_mut_ptr());
+        let kern = Kernel {
+            lattice,
+            blocks: &grid,
+            key: &key,
+            springs: &voxels.springs,
+            material: &voxels.material,
+            piece: &voxels.piece,
+            rest_scale: &solver.rest_scale,
+            pos: Shared(voxels.pos.as_mut_ptr()),
+            start: Shared(voxels.vel.as_mut_ptr()),
+            touch: Shared(solver.touch.as_mut_ptr()),
+            stiff: &stiff,
+            mass: pairs.mass,
+            half_rest,
+            wide_pieces,
+            g,
+            tol,
+            step_stamp,
+            wide_isa,
+        };
+        // The eight parities one after another, the blocks of each in parallel: the blocks of
+        // one pass are never neighbours, and a pass sees the positions the one before wrote.
+        let lens = by_colour.each_ref().map(Vec::len);
+        let outs = phases::run(&lens, |p, i| {
+            let b = by_colour[p][i] as usize;
+            match slots[p][i] {
+                // SAFETY: distinct blocks have distinct slots, and `pool` is not otherwise
+                // used during the sweep.
+                Some((s, fresh)) => {
+                    let buf = unsafe { &mut *pool.at(s) };
+                    if fresh {
+                        kern.fill(b, buf);
+                    } else {
+                        kern.refresh(buf);
+                    }
+                    kern.sweep_block(b, last, buf)
+                }
+                None => SCRATCH.with_borrow_mut(|scratch| {
+                    let buf = scratch.get_or_insert_with(|| Box::new(Local::new()));
+                    kern.fill(b, buf);
+                    kern.sweep_block(b, last, buf)
+                }),
+            }
+        });
+        for (blocks, outs) in by_colour.iter().zip(outs) {
             for (&b, o) in blocks.iter().zip(outs) {
                 grid.mark_sources(b as usize, &o.moved);
                 updates += o.updates;
