@@ -25,9 +25,6 @@ pub type CellMask = [u64; BLOCK];
 /// Every cell of a block.
 pub const ALL_CELLS: CellMask = [u64::MAX; BLOCK];
 
-/// Cells per edge of a block with its one-cell halo.
-const FRAME: usize = BLOCK + 2;
-
 /// The block grid of a lattice, with the sources and active cells of the next sweep.
 #[derive(Clone, Debug, Default)]
 pub struct BlockGrid {
@@ -44,6 +41,25 @@ pub struct BlockGrid {
     active: Vec<u32>,
     /// Whether the next [`BlockGrid::take_active`] makes every cell active.
     all: bool,
+    /// The dilated sources of each block with sources, by part (kept for its memory).
+    parts: Vec<Parts>,
+}
+
+/// A block's dilated sources split among the 27 blocks around it (see [`dilate`]): the parts
+/// with a cell are the set bits of `present`; the others are left as they were.
+#[derive(Clone, Copy, Debug)]
+struct Parts {
+    masks: [CellMask; 27],
+    present: u32,
+}
+
+impl Default for Parts {
+    fn default() -> Parts {
+        Parts {
+            masks: [[0; BLOCK]; 27],
+            present: 0,
+        }
+    }
 }
 
 #[inline]
@@ -67,6 +83,7 @@ impl BlockGrid {
             cells: vec![[0; BLOCK]; n],
             active: Vec::new(),
             all: false,
+            parts: Vec::new(),
         }
     }
 
@@ -146,17 +163,8 @@ impl BlockGrid {
         self.active.clear();
     }
 
-    /// ORs `mask` into the active cells of block `(bx, by, bz)` (given as signed, skipped
-    /// when outside the grid).
-    fn activate(&mut self, (bx, by, bz): (isize, isize, isize), mask: &CellMask) {
-        if bx < 0 || by < 0 || bz < 0 {
-            return;
-        }
-        let (bx, by, bz) = (bx as usize, by as usize, bz as usize);
-        if bx >= self.nbx || by >= self.nby || bz >= self.nbz || is_zero(mask) {
-            return;
-        }
-        let b = self.index(bx, by, bz);
+    /// ORs `mask` into the active cells of block `b`.
+    fn activate(&mut self, b: usize, mask: &CellMask) {
         if is_zero(&self.cells[b]) {
             self.active.push(b as u32);
         }
@@ -178,83 +186,114 @@ impl BlockGrid {
             self.active = (0..self.len() as u32).collect();
             return self.active.clone();
         }
-        // Dilation in parallel (a pure function of each block's sources), activation in
-        // order; ORs commute and the list is sorted, so the result is the same either way.
+        // Dilation in parallel (a pure function of each block's sources) into a buffer kept
+        // across calls, activation in order; ORs commute and the list is sorted, so the
+        // result is the same either way.
+        let mut parts = std::mem::take(&mut self.parts);
+        parts.resize(dirty.len(), Parts::default());
         let src = &self.src;
-        let parts: Vec<(u32, [CellMask; 27])> = dirty
-            .par_iter()
+        parts
+            .par_iter_mut()
+            .zip(dirty.par_iter())
             .with_min_len(16)
-            .map(|&b| (b, dilate(&src[b as usize])))
-            .collect();
-        for (b, masks) in parts {
+            .for_each(|(p, &b)| {
+                p.present = 0;
+                dilate(&src[b as usize], |(dx, dy, dz), m| {
+                    let d = dx + 3 * dy + 9 * dz;
+                    p.present |= 1 << d;
+                    p.masks[d] = m;
+                });
+            });
+        for (p, &b) in parts.iter().zip(&dirty) {
             self.src[b as usize] = [0; BLOCK];
             let (bx, by, bz) = self.coords(b as usize);
-            for (i, m) in masks.iter().enumerate() {
-                let (dx, dy, dz) = (i % 3, (i / 3) % 3, i / 9);
-                self.activate(
-                    (
-                        bx as isize + dx as isize - 1,
-                        by as isize + dy as isize - 1,
-                        bz as isize + dz as isize - 1,
-                    ),
-                    m,
-                );
+            let mut present = p.present;
+            while present != 0 {
+                let d = present.trailing_zeros() as usize;
+                present &= present - 1;
+                // The neighbour d − 1 along each axis, skipped outside the grid.
+                let (x, y, z) = (bx + d % 3, by + d / 3 % 3, bz + d / 9);
+                if (1..=self.nbx).contains(&x)
+                    && (1..=self.nby).contains(&y)
+                    && (1..=self.nbz).contains(&z)
+                {
+                    self.activate(self.index(x - 1, y - 1, z - 1), &p.masks[d]);
+                }
             }
         }
+        self.parts = parts;
         let mut out = self.active.clone();
         out.sort_unstable();
         out
     }
 }
 
-/// The cells within one cell (3×3×3) of the sources `src` of a block, split among the 27
-/// blocks around it (index `dx + 3·dy + 9·dz`, each d = 0, 1, 2 for the block before, the
-/// block itself, the block after).
-fn dilate(src: &CellMask) -> [CellMask; 27] {
-    // The dilation in a frame of the block and its halo: row (fy, fz) holds bits fx = 0..10
-    // (fx = lx + 1).
-    let mut frame = [0u16; FRAME * FRAME];
-    for (lz, &word) in src.iter().enumerate() {
-        for ly in 0..BLOCK {
-            let row = ((word >> (BLOCK * ly)) & 0xFF) as u16;
-            if row == 0 {
-                continue;
+/// The cells of column lx = 0 of every row of a block's z-plane word.
+const COLUMN_0: u64 = 0x0101_0101_0101_0101;
+/// Column lx = 7.
+const COLUMN_7: u64 = COLUMN_0 << 7;
+/// Row ly = 0 of a z-plane word.
+const ROW_0: u64 = 0xFF;
+/// Row ly = 7.
+const ROW_7: u64 = ROW_0 << 56;
+
+/// The cells within one cell of `m` along one axis, split among the block before (index 0),
+/// the block itself (1) and the block after (2). Along x and y the cells move within each
+/// z-plane word; along z whole words move.
+fn along(m: &CellMask, axis: usize) -> [CellMask; 3] {
+    let mut out = [[0u64; BLOCK]; 3];
+    for (z, &w) in m.iter().enumerate() {
+        match axis {
+            // Within a row: a shift by one cell, without crossing into the next row.
+            0 => {
+                out[0][z] = (w & COLUMN_0) << 7;
+                out[1][z] = w | (w << 1 & !COLUMN_0) | (w >> 1 & !COLUMN_7);
+                out[2][z] = (w & COLUMN_7) >> 7;
             }
-            let r = row << 1;
-            let r = r | (r << 1) | (r >> 1);
-            for fz in lz..lz + 3 {
-                for fy in ly..ly + 3 {
-                    frame[fy + FRAME * fz] |= r;
+            // A row is 8 bits: a shift by 8 drops the rows that leave the block.
+            1 => {
+                out[0][z] = (w & ROW_0) << 56;
+                out[1][z] = w | w << 8 | w >> 8;
+                out[2][z] = (w & ROW_7) >> 56;
+            }
+            _ => {
+                out[1][z] |= w;
+                if z > 0 {
+                    out[1][z - 1] |= w;
+                }
+                if z + 1 < BLOCK {
+                    out[1][z + 1] |= w;
                 }
             }
         }
     }
-    // Along each axis the frame's first cell is the last of the block before, its last the
-    // first of the block after.
-    let part = |d: usize| match d {
-        0 => (0usize, 1usize, BLOCK - 1),
-        1 => (1, BLOCK, 0),
-        _ => (FRAME - 1, 1, 0),
-    };
-    let mut out = [[0u64; BLOCK]; 27];
-    for dz in 0..3 {
-        let (fz0, nz, tz0) = part(dz);
-        for dy in 0..3 {
-            let (fy0, ny, ty0) = part(dy);
-            for dx in 0..3 {
-                let (fx0, nx, tx0) = part(dx);
-                let xmask = (1u16 << nx) - 1;
-                let m = &mut out[dx + 3 * dy + 9 * dz];
-                for z in 0..nz {
-                    for y in 0..ny {
-                        let bits = (frame[fy0 + y + FRAME * (fz0 + z)] >> fx0) & xmask;
-                        m[tz0 + z] |= (bits as u64) << (tx0 + BLOCK * (ty0 + y));
-                    }
-                }
-            }
-        }
+    if axis == 2 {
+        out[0][BLOCK - 1] = m[0];
+        out[2][0] = m[BLOCK - 1];
     }
     out
+}
+
+/// The cells within one cell (3×3×3) of the sources `src` of a block, split among the 27
+/// blocks around it: `emit((dx, dy, dz), cells)` for each part with a cell, d = 0, 1, 2 for
+/// the block before, the block itself, the block after. The box is the product of the three
+/// one-axis dilations, so each part is one per axis in turn; empty parts are cut early.
+fn dilate(src: &CellMask, mut emit: impl FnMut((usize, usize, usize), CellMask)) {
+    for (dx, mx) in along(src, 0).iter().enumerate() {
+        if is_zero(mx) {
+            continue;
+        }
+        for (dy, my) in along(mx, 1).iter().enumerate() {
+            if is_zero(my) {
+                continue;
+            }
+            for (dz, mz) in along(my, 2).into_iter().enumerate() {
+                if !is_zero(&mz) {
+                    emit((dx, dy, dz), mz);
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -322,6 +361,42 @@ mod tests {
             active_cells(&g, &blocks),
             box_around((8, 15, 16), (24, 24, 24))
         );
+    }
+
+    #[test]
+    fn scattered_sources_activate_exactly_the_union_of_their_boxes() {
+        // Partial blocks at the far ends, sources on every kind of block face, edge, corner.
+        let n = (30, 21, 17);
+        let mut g = BlockGrid::new(&lattice(n.0, n.1, n.2));
+        let mut r = 0x9E37_79B9_7F4A_7C15u64;
+        let mut draw = |m: usize| {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            (r % m as u64) as usize
+        };
+        let mut want = Vec::new();
+        for round in 0..3 {
+            want.clear();
+            for _ in 0..40 + 60 * round {
+                let c = (draw(n.0), draw(n.1), draw(n.2));
+                g.mark_cell(c);
+                want.extend(box_around(c, n));
+            }
+            want.sort_unstable();
+            want.dedup();
+            let blocks = g.take_active();
+            assert!(
+                blocks.windows(2).all(|w| w[0] < w[1]),
+                "ascending, once each"
+            );
+            assert!(blocks.iter().all(|&b| !is_zero(g.cells(b as usize))));
+            let got: Vec<_> = active_cells(&g, &blocks)
+                .into_iter()
+                .filter(|&(x, y, z)| x < n.0 && y < n.1 && z < n.2)
+                .collect();
+            assert_eq!(got, want, "round {round}");
+        }
     }
 
     #[test]

@@ -1451,7 +1451,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if active.is_empty() {
         residual.clear();
     }
-    residual.sort_unstable();
+    residual.par_sort_unstable();
     residual.dedup();
     solver.residual = residual;
     solver.last_sweeps = sweeps;
