@@ -71,26 +71,28 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // A spring breaks when it is overloaded and the most overloaded spring at one of its
     // ends (the local-maximum rule of sequential lattice fracture: cracks advance one
     // spring per voxel per step and localise instead of smearing damage).
+    // In chunks of voxels, so the results are a few hundred short lists in voxel order.
     let found: Vec<Vec<(u32, u8)>> = solver
         .touched
-        .par_iter()
-        .with_min_len(1024)
-        .map(|&v| {
-            let v = v as usize;
+        .par_chunks(1024)
+        .map(|chunk| {
             let mut out = Vec::new();
-            let mut mv = None;
-            for k in 0..NEIGHBOURS {
-                let Some(w) = partner(lattice, vx, &stride, v, k) else {
-                    continue;
-                };
-                if touch[w] == step_stamp && w < v {
-                    continue;
-                }
-                let r = ratio(v, w, k);
-                if r > 1.0 {
-                    let m = *mv.get_or_insert_with(|| max_ratio(v));
-                    if r >= m || r >= max_ratio(w) {
-                        out.push((v as u32, k as u8));
+            for &v in chunk {
+                let v = v as usize;
+                let mut mv = None;
+                for k in 0..NEIGHBOURS {
+                    let Some(w) = partner(lattice, vx, &stride, v, k) else {
+                        continue;
+                    };
+                    if touch[w] == step_stamp && w < v {
+                        continue;
+                    }
+                    let r = ratio(v, w, k);
+                    if r > 1.0 {
+                        let m = *mv.get_or_insert_with(|| max_ratio(v));
+                        if r >= m || r >= max_ratio(w) {
+                            out.push((v as u32, k as u8));
+                        }
                     }
                 }
             }
