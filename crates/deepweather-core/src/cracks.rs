@@ -115,15 +115,17 @@ impl CrackSet {
         )
     }
 
-    /// Assigned points within `r` of `p`, ascending.
-    fn near(&self, p: [f32; 3], r: f32) -> Vec<u32> {
+    /// Assigned points within `r` of `p` with an id below `before`, ascending. The hash's lists
+    /// hold their points in id order (placed in that order), so each is read only up to
+    /// `before`.
+    fn near(&self, p: [f32; 3], r: f32, before: u32) -> Vec<u32> {
         let (i, j, k) = self.key(p);
         let mut out = Vec::new();
         for di in -1..=1 {
             for dj in -1..=1 {
                 for dk in -1..=1 {
                     if let Some(list) = self.grid.get(&(i + di, j + dj, k + dk)) {
-                        for &q in list {
+                        for &q in list.iter().take_while(|&&q| q < before) {
                             if dist2(self.points[q as usize], p) <= r * r {
                                 out.push(q);
                             }
@@ -134,6 +136,84 @@ impl CrackSet {
         }
         out.sort_unstable();
         out
+    }
+
+    /// Steps 1–4 without the crossing springs for the points placed since the last call, in
+    /// the paper's order (point by point, ascending id): returns the segments p–q whose
+    /// crossing springs break (step 3.3), in the order the paper visits them. `in_wall(v)`
+    /// says whether voxel v is still in the wall (step 2).
+    fn cluster(&mut self, in_wall: impl Fn(u32) -> bool, r: f32) -> Vec<(u32, u32)> {
+        let pending = std::mem::take(&mut self.pending);
+        debug_assert!(
+            pending.windows(2).all(|w| w[0] < w[1]),
+            "placed in id order"
+        );
+        // Step 2: a point whose voxel fell is removed.
+        let mut placed = Vec::with_capacity(pending.len());
+        for &p in &pending {
+            let v = self.voxel[p as usize];
+            if in_wall(v) {
+                placed.push(p);
+            } else {
+                self.removed[p as usize] = true;
+                self.by_voxel.remove(&v);
+            }
+        }
+        // The points the paper visits one by one each see the assigned points before them: the
+        // ones of earlier steps and the new ones with a smaller id. So every new point goes into
+        // the hash first, and the neighbour queries run in parallel, each reading the points
+        // before its own: the same lists as point by point.
+        for &p in &placed {
+            let key = self.key(self.points[p as usize]);
+            self.grid.entry(key).or_default().push(p);
+        }
+        let near: Vec<Vec<u32>> = {
+            let cs = &*self;
+            placed
+                .par_iter()
+                .with_min_len(64)
+                .map(|&p| cs.near(cs.points[p as usize], r, p))
+                .collect()
+        };
+        // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits them.
+        let mut segments: Vec<(u32, u32)> = Vec::new();
+        for (&p, near) in placed.iter().zip(&near) {
+            let pi = p as usize;
+            let pos = self.points[pi];
+            // Step 3.1: join the nearest crack within r, or start one.
+            let nearest = near.iter().copied().min_by(|&a, &b| {
+                dist2(self.points[a as usize], pos)
+                    .total_cmp(&dist2(self.points[b as usize], pos))
+                    .then(a.cmp(&b))
+            });
+            let cur = match nearest {
+                Some(q) => {
+                    self.link[pi] = q;
+                    let c = self.crack[q as usize];
+                    self.find(c)
+                }
+                None => {
+                    let id = self.parent.len() as u32;
+                    self.parent.push(id);
+                    self.count += 1;
+                    id
+                }
+            };
+            self.crack[pi] = cur;
+            // Steps 3.2 and 4: every point within r joins; cracks sharing points merge.
+            for &q in near {
+                let c = self.crack[q as usize];
+                let rc = self.find(c);
+                let rcur = self.find(cur);
+                if rc != rcur {
+                    let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
+                    self.parent[hi as usize] = lo;
+                    self.count -= 1;
+                }
+                segments.push((p, q));
+            }
+        }
+        segments
     }
 
     /// Live crack points (not removed, assigned) with their crack id renumbered 0.. in order
@@ -289,54 +369,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if cs.cell == 0.0 {
         cs.cell = r;
     }
-    let pending = std::mem::take(&mut cs.pending);
-    // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits them.
-    let mut segments: Vec<(u32, u32)> = Vec::new();
-    for &p in &pending {
-        let pi = p as usize;
-        // Step 2: a point whose voxel fell is removed.
-        if !voxels.in_wall(cs.voxel[pi] as usize) {
-            cs.removed[pi] = true;
-            cs.by_voxel.remove(&cs.voxel[pi]);
-            continue;
-        }
-        let pos = cs.points[pi];
-        let near = cs.near(pos, r);
-        // Step 3.1: join the nearest crack within r, or start one.
-        let nearest = near.iter().copied().min_by(|&a, &b| {
-            dist2(cs.points[a as usize], pos)
-                .total_cmp(&dist2(cs.points[b as usize], pos))
-                .then(a.cmp(&b))
-        });
-        let cur = match nearest {
-            Some(q) => {
-                cs.link[pi] = q;
-                let c = cs.crack[q as usize];
-                cs.find(c)
-            }
-            None => {
-                let id = cs.parent.len() as u32;
-                cs.parent.push(id);
-                cs.count += 1;
-                id
-            }
-        };
-        cs.crack[pi] = cur;
-        // Steps 3.2 and 4: every point within r joins; cracks sharing points merge.
-        for &q in &near {
-            let c = cs.crack[q as usize];
-            let rc = cs.find(c);
-            let rcur = cs.find(cur);
-            if rc != rcur {
-                let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
-                cs.parent[hi as usize] = lo;
-                cs.count -= 1;
-            }
-            segments.push((p, q));
-        }
-        let key = cs.key(pos);
-        cs.grid.entry(key).or_default().push(p);
-    }
+    let segments = cs.cluster(|v| voxels.in_wall(v as usize), r);
     // Step 3.3: springs crossing each segment p–q break.
     let found: Vec<Vec<(u32, u8)>> = {
         let (cs, vx) = (&*cs, &*voxels);
@@ -400,4 +433,111 @@ pub fn write_cracks_ply(path: &std::path::Path, cracks: &CrackSet) -> Result<(),
         writeln!(w, "{a} {b}").map_err(err)?;
     }
     w.flush().map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Steps 1–4 exactly as the paper orders them, point by point, each query against the
+    /// points placed so far: the reference for [`CrackSet::cluster`].
+    fn one_by_one(cs: &mut CrackSet, in_wall: impl Fn(u32) -> bool, r: f32) -> Vec<(u32, u32)> {
+        let mut segments = Vec::new();
+        for p in std::mem::take(&mut cs.pending) {
+            let pi = p as usize;
+            if !in_wall(cs.voxel[pi]) {
+                cs.removed[pi] = true;
+                cs.by_voxel.remove(&cs.voxel[pi]);
+                continue;
+            }
+            let pos = cs.points[pi];
+            let near = cs.near(pos, r, u32::MAX);
+            let nearest = near.iter().copied().min_by(|&a, &b| {
+                dist2(cs.points[a as usize], pos)
+                    .total_cmp(&dist2(cs.points[b as usize], pos))
+                    .then(a.cmp(&b))
+            });
+            let cur = match nearest {
+                Some(q) => {
+                    cs.link[pi] = q;
+                    let c = cs.crack[q as usize];
+                    cs.find(c)
+                }
+                None => {
+                    let id = cs.parent.len() as u32;
+                    cs.parent.push(id);
+                    cs.count += 1;
+                    id
+                }
+            };
+            cs.crack[pi] = cur;
+            for &q in &near {
+                let (rc, rcur) = (cs.find(cs.crack[q as usize]), cs.find(cur));
+                if rc != rcur {
+                    let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
+                    cs.parent[hi as usize] = lo;
+                    cs.count -= 1;
+                }
+                segments.push((p, q));
+            }
+            let key = cs.key(pos);
+            cs.grid.entry(key).or_default().push(p);
+        }
+        segments
+    }
+
+    #[test]
+    fn clustering_with_parallel_queries_is_the_point_by_point_one() {
+        // Dense points (many neighbours within r, chains that merge), over several steps that
+        // overlap the last one's points, some of whose voxels fell; the parallel queries run
+        // on two threads.
+        let r = 0.015f32;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let fallen = |v: u32| v % 11 == 3;
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut draw = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut cs = CrackSet {
+            cell: r,
+            ..CrackSet::default()
+        };
+        let mut want = cs.clone();
+        for step in 0..4 {
+            for i in 0..400 {
+                let pos = [
+                    0.15 * step as f32 + 0.2 * draw(),
+                    0.2 * draw(),
+                    0.02 * draw(),
+                ];
+                // Voxel ids repeat now and then: a voxel places one point only.
+                let v = (step * 400 + i) as u32 / 2 * 2 + (i as u32).is_multiple_of(3) as u32;
+                cs.add_point(v, pos);
+                want.add_point(v, pos);
+            }
+            let got_segments = pool.install(|| cs.cluster(|v| !fallen(v), r));
+            let want_segments = one_by_one(&mut want, |v| !fallen(v), r);
+            assert!(
+                want_segments.len() > 200,
+                "{} segments",
+                want_segments.len()
+            );
+            assert_eq!(got_segments, want_segments, "step {step}");
+            assert_eq!(cs.crack, want.crack);
+            assert_eq!(cs.link, want.link);
+            assert_eq!(cs.removed, want.removed);
+            assert_eq!(cs.parent, want.parent);
+            assert_eq!(cs.count, want.count);
+            assert_eq!(cs.by_voxel, want.by_voxel);
+            assert_eq!(cs.grid, want.grid);
+        }
+        assert!(cs.removed.iter().any(|&x| x), "some points removed");
+        assert!(cs.count > 10, "{} cracks", cs.count);
+    }
 }
