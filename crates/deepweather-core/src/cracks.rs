@@ -72,11 +72,11 @@ pub struct CrackSet {
 impl CrackSet {
     /// Places a crack point for voxel `v` at `pos`, unless `v` already has one.
     pub fn add_point(&mut self, v: u32, pos: [f32; 3]) {
-        if self.by_voxel.contains_key(&v) {
-            return;
-        }
         let id = self.points.len() as u32;
-        self.by_voxel.insert(v, id);
+        let std::collections::hash_map::Entry::Vacant(slot) = self.by_voxel.entry(v) else {
+            return;
+        };
+        slot.insert(id);
         self.points.push(pos);
         self.voxel.push(v);
         self.crack.push(NONE);
