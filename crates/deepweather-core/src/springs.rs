@@ -469,14 +469,17 @@ fn build_keys(
         .reduce(|| false, |a, b| a | b)
 }
 
-/// A raw pointer shared by the workers of one pass over the blocks of one parity colour. Each
-/// voxel is written only by the worker that owns its block, and a block reads only its own
-/// voxels and those of its neighbour blocks, which have other colours and are not swept in
-/// the same pass, so the writes of a pass never alias a read or another write.
+/// A raw pointer shared by the workers of the passes of one sweep, one pass per parity colour
+/// of the blocks. Each voxel is written only by the worker that owns its block, and a block
+/// reads only its own voxels and those of its neighbour blocks, which have other colours and
+/// are not swept in the same pass, so the writes of a pass never alias a read or another
+/// write; the barrier between passes ([`phases::run`]) orders one pass's writes before the
+/// next pass's reads.
 #[derive(Clone, Copy)]
 struct Shared<T>(*mut T);
-// SAFETY: see the type's doc; the pointer is used only inside one colour pass, during which
-// the owning vectors are not otherwise accessed.
+// SAFETY: see the type's doc; the pointer is used only inside one sweep's passes (or, for
+// the velocities, one parallel loop over distinct voxels), during which the owning vectors
+// are not otherwise accessed.
 unsafe impl<T> Send for Shared<T> {}
 unsafe impl<T> Sync for Shared<T> {}
 
