@@ -178,42 +178,47 @@ impl CrackSet {
         // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits them.
         let mut segments: Vec<(u32, u32)> = Vec::new();
         for (&p, near) in placed.iter().zip(&near) {
-            let pi = p as usize;
-            let pos = self.points[pi];
-            // Step 3.1: join the nearest crack within r, or start one.
-            let nearest = near.iter().copied().min_by(|&a, &b| {
-                dist2(self.points[a as usize], pos)
-                    .total_cmp(&dist2(self.points[b as usize], pos))
-                    .then(a.cmp(&b))
-            });
-            let cur = match nearest {
-                Some(q) => {
-                    self.link[pi] = q;
-                    let c = self.crack[q as usize];
-                    self.find(c)
-                }
-                None => {
-                    let id = self.parent.len() as u32;
-                    self.parent.push(id);
-                    self.count += 1;
-                    id
-                }
-            };
-            self.crack[pi] = cur;
-            // Steps 3.2 and 4: every point within r joins; cracks sharing points merge.
-            for &q in near {
-                let c = self.crack[q as usize];
-                let rc = self.find(c);
-                let rcur = self.find(cur);
-                if rc != rcur {
-                    let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
-                    self.parent[hi as usize] = lo;
-                    self.count -= 1;
-                }
-                segments.push((p, q));
-            }
+            self.join(p, near, &mut segments);
         }
         segments
+    }
+
+    /// Steps 3.1, 3.2 and 4 for point `p`, given the assigned points within r before it
+    /// (`near`): it joins the nearest one's crack or starts a crack, every point within r
+    /// joins, cracks sharing points merge, and the segments p–q are appended.
+    fn join(&mut self, p: u32, near: &[u32], segments: &mut Vec<(u32, u32)>) {
+        let pi = p as usize;
+        let pos = self.points[pi];
+        let nearest = near.iter().copied().min_by(|&a, &b| {
+            dist2(self.points[a as usize], pos)
+                .total_cmp(&dist2(self.points[b as usize], pos))
+                .then(a.cmp(&b))
+        });
+        let cur = match nearest {
+            Some(q) => {
+                self.link[pi] = q;
+                let c = self.crack[q as usize];
+                self.find(c)
+            }
+            None => {
+                let id = self.parent.len() as u32;
+                self.parent.push(id);
+                self.count += 1;
+                id
+            }
+        };
+        self.crack[pi] = cur;
+        for &q in near {
+            let c = self.crack[q as usize];
+            let rc = self.find(c);
+            let rcur = self.find(cur);
+            if rc != rcur {
+                let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
+                self.parent[hi as usize] = lo;
+                self.count -= 1;
+            }
+            segments.push((p, q));
+        }
     }
 
     /// Live crack points (not removed, assigned) with their crack id renumbered 0.. in order
@@ -452,34 +457,7 @@ mod tests {
             }
             let pos = cs.points[pi];
             let near = cs.near(pos, r, u32::MAX);
-            let nearest = near.iter().copied().min_by(|&a, &b| {
-                dist2(cs.points[a as usize], pos)
-                    .total_cmp(&dist2(cs.points[b as usize], pos))
-                    .then(a.cmp(&b))
-            });
-            let cur = match nearest {
-                Some(q) => {
-                    cs.link[pi] = q;
-                    let c = cs.crack[q as usize];
-                    cs.find(c)
-                }
-                None => {
-                    let id = cs.parent.len() as u32;
-                    cs.parent.push(id);
-                    cs.count += 1;
-                    id
-                }
-            };
-            cs.crack[pi] = cur;
-            for &q in &near {
-                let (rc, rcur) = (cs.find(cs.crack[q as usize]), cs.find(cur));
-                if rc != rcur {
-                    let (lo, hi) = if rc < rcur { (rc, rcur) } else { (rcur, rc) };
-                    cs.parent[hi as usize] = lo;
-                    cs.count -= 1;
-                }
-                segments.push((p, q));
-            }
+            cs.join(p, &near, &mut segments);
             let key = cs.key(pos);
             cs.grid.entry(key).or_default().push(p);
         }
