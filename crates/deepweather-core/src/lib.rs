@@ -55,6 +55,7 @@ pub mod rigid;
 pub mod rng;
 pub mod scene;
 pub mod sim;
+mod simd;
 pub mod springs;
 pub mod state;
 pub mod stats;

@@ -30,6 +30,8 @@ use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::phases;
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::{Avx2, Simd, Sse, MAX_LANES};
 use crate::state::State;
 use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
 
@@ -634,7 +636,7 @@ impl Kernel<'_> {
 
     /// One update of the voxel at local cell `li` of `buf`: its new position, the update's
     /// length and the forces evaluated (as [`spring_force`]). The portable kernel; see
-    /// [`Kernel::relax_rows`] for the one x86-64 runs.
+    /// [`Kernel::relax_lanes`] for the one x86-64 runs.
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
     fn relax(&self, buf: &Local, li: usize, par: usize) -> ([f32; 3], f32, u32) {
@@ -673,306 +675,129 @@ impl Kernel<'_> {
         ([x[0] + dx[0], x[1] + dx[1], x[2] + dx[2]], n, evals)
     }
 
-    /// [`Kernel::relax`] of the cells `base` to `base + 3` of each of `R` rows at once (cells
-    /// of one parity colour, x parity `par`, so none sees another), in SSE2 lanes, the rows
-    /// interleaved so that their square roots and divisions overlap: the same operations in
-    /// the same order as [`Kernel::relax`], so the same bits. Returns per row the new
-    /// positions (x, y, z lanes), the update lengths and the forces evaluated per lane.
+    /// [`Kernel::relax`] of four cells in each of several rows at once: `N` vectors of
+    /// [`Simd`] lanes, each holding the rows whose first cells `at` names (cells of one
+    /// parity colour, x parity `par`, so none sees another), interleaved so that their
+    /// square roots and divisions overlap. The same operations in the same order as
+    /// [`Kernel::relax`], so the same bits at every width. Writes, row by row to `out`, the
+    /// new positions (x, y, z lanes), the update lengths and the forces evaluated per lane.
     ///
     /// # Safety
-    /// Every base and its neighbour offsets must lie in `buf` with 8 cells to spare
-    /// ([`Local::new`] pads it).
+    /// Every row's cells and their neighbour offsets must lie in `buf` with 8 cells to spare
+    /// ([`Local::new`] pads it), and the CPU must have `V`'s features.
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
-    unsafe fn relax_rows<const R: usize>(
+    unsafe fn relax_lanes<V: Simd, const N: usize>(
         &self,
         buf: &Local,
-        bases: [usize; R],
+        at: [V::At; N],
         par: usize,
         out: &mut [Lanes],
     ) {
-        use std::arch::x86_64::*;
-        // Lanes j to j+3 of `p`.
-        #[inline(always)]
-        unsafe fn ld(p: *const f32, j: usize) -> __m128 {
-            _mm_loadu_ps(p.add(j))
-        }
-        #[inline(always)]
-        unsafe fn ldi(p: *const u32, j: usize) -> __m128i {
-            _mm_castps_si128(ld(p as *const f32, j))
-        }
-        let zero = _mm_setzero_si128();
         let (px, py, pz, rs) = (
             buf.px.as_ptr(),
             buf.py.as_ptr(),
             buf.pz.as_ptr(),
             buf.rs.as_ptr(),
         );
-        let (kp, sp) = (buf.key.as_ptr(), buf.springs.as_ptr());
-        let gone = _mm_set1_epi32(KEY_GONE as i32);
-        let same_bits = _mm_set1_epi32(KEY_SAME as i32);
-        let ks = buf.kself.as_ptr();
-        let mut x0 = [_mm_setzero_ps(); R];
-        let mut x1 = [_mm_setzero_ps(); R];
-        let mut x2 = [_mm_setzero_ps(); R];
-        let mut rv = [_mm_setzero_ps(); R];
-        let mut kv = [zero; R];
-        let mut sv = [zero; R];
-        let mut kself = [_mm_setzero_ps(); R];
-        let mut f0 = [_mm_setzero_ps(); R];
-        let mut f1 = [_mm_setzero_ps(); R];
-        let mut f2 = [_mm_setzero_ps(); R];
-        let mut ksum = [_mm_setzero_ps(); R];
-        let mut evals = [zero; R];
-        for r in 0..R {
-            let b = bases[r];
-            x0[r] = ld(px, b);
-            x1[r] = ld(py, b);
-            x2[r] = ld(pz, b);
-            rv[r] = ld(rs, b);
-            kv[r] = ldi(kp, b);
-            sv[r] = ldi(sp, b);
-            kself[r] = ld(ks, b);
-            f1[r] = ld(buf.wy.as_ptr(), b);
+        let (kp, sp, ks) = (buf.key.as_ptr(), buf.springs.as_ptr(), buf.kself.as_ptr());
+        let zero = V::splat(0.0);
+        let zero_int = V::splat_int(0);
+        let gone = V::splat_int(KEY_GONE);
+        let same_bits = V::splat_int(KEY_SAME);
+        let mut x0 = [zero; N];
+        let mut x1 = [zero; N];
+        let mut x2 = [zero; N];
+        let mut rv = [zero; N];
+        let mut kv = [zero_int; N];
+        let mut sv = [zero_int; N];
+        let mut kself = [zero; N];
+        let mut f0 = [zero; N];
+        let mut f1 = [zero; N];
+        let mut f2 = [zero; N];
+        let mut ksum = [zero; N];
+        let mut evals = [zero_int; N];
+        for r in 0..N {
+            let i = at[r];
+            x0[r] = V::load(px, i);
+            x1[r] = V::load(py, i);
+            x2[r] = V::load(pz, i);
+            rv[r] = V::load(rs, i);
+            kv[r] = V::load_int(kp, i);
+            sv[r] = V::load_int(sp, i);
+            kself[r] = V::load(ks, i);
+            f1[r] = V::load(buf.wy.as_ptr(), i);
         }
         for k in 0..NEIGHBOURS {
-            let bv = _mm_set1_epi32(1 << k);
-            let bw = _mm_set1_epi32(1 << (k ^ 1));
-            let hr = _mm_set1_ps(self.half_rest[k]);
-            for r in 0..R {
-                let j = (bases[r] as isize + LOCAL_STRIDE[par][k]) as usize;
-                let kw = ldi(kp, j);
-                let valid = _mm_cmpeq_epi32(_mm_and_si128(kw, gone), zero);
-                let sw = ldi(sp, j);
-                let intact = _mm_and_si128(
-                    _mm_cmpeq_epi32(_mm_and_si128(sv[r], bv), bv),
-                    _mm_cmpeq_epi32(_mm_and_si128(sw, bw), bw),
+            let bv = V::splat_int(1 << k);
+            let bw = V::splat_int(1 << (k ^ 1));
+            let hr = V::splat(self.half_rest[k]);
+            let off = LOCAL_STRIDE[par][k];
+            for r in 0..N {
+                let j = V::shift(at[r], off);
+                let kw = V::load_int(kp, j);
+                let valid = V::eq_int(V::and_int(kw, gone), zero_int);
+                let sw = V::load_int(sp, j);
+                let intact = V::and(
+                    V::eq_int(V::and_int(sv[r], bv), bv),
+                    V::eq_int(V::and_int(sw, bw), bw),
                 );
-                let rest = _mm_mul_ps(hr, _mm_add_ps(rv[r], ld(rs, j)));
+                let rest = hr.mul(rv[r].add(V::load(rs, j)));
                 // Stiffness: within one material and piece, k_same of the material, damaged
                 // when either end is (the smaller of the ends' k_same, as the damage factor
                 // is ≤ 1); the interface table otherwise.
-                let same =
-                    _mm_cmpeq_epi32(_mm_and_si128(_mm_xor_si128(kv[r], kw), same_bits), zero);
-                let mut kk = _mm_min_ps(kself[r], ld(ks, j));
-                let im = _mm_movemask_ps(_mm_castsi128_ps(_mm_andnot_si128(same, valid)));
+                let same = V::eq_int(V::and_int(V::xor_int(kv[r], kw), same_bits), zero_int);
+                let mut kk = kself[r].min(V::load(ks, j));
+                let im = V::bits(V::and_not(same, valid));
                 if im != 0 {
-                    let (mut ka, mut kb, mut kl) = ([0u32; 4], [0u32; 4], [0.0f32; 4]);
-                    _mm_storeu_si128(ka.as_mut_ptr() as *mut __m128i, kv[r]);
-                    _mm_storeu_si128(kb.as_mut_ptr() as *mut __m128i, kw);
-                    _mm_storeu_ps(kl.as_mut_ptr(), kk);
-                    for l in 0..4 {
+                    let mut ka = [0u32; MAX_LANES];
+                    let mut kb = [0u32; MAX_LANES];
+                    let mut kl = [0.0f32; MAX_LANES];
+                    V::store_all_int(kv[r], ka.as_mut_ptr());
+                    V::store_all_int(kw, kb.as_mut_ptr());
+                    kk.store_all(kl.as_mut_ptr());
+                    for l in 0..V::LANES {
                         if im & (1 << l) != 0 {
                             kl[l] =
                                 self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
                         }
                     }
-                    kk = _mm_loadu_ps(kl.as_ptr());
+                    kk = V::load_all(kl.as_ptr());
                 }
-                let d0 = _mm_sub_ps(ld(px, j), x0[r]);
-                let d1 = _mm_sub_ps(ld(py, j), x1[r]);
-                let d2 = _mm_sub_ps(ld(pz, j), x2[r]);
-                let len = _mm_sqrt_ps(_mm_add_ps(
-                    _mm_add_ps(_mm_mul_ps(d0, d0), _mm_mul_ps(d1, d1)),
-                    _mm_mul_ps(d2, d2),
-                ));
-                let carries = _mm_and_ps(
-                    _mm_castsi128_ps(valid),
-                    _mm_or_ps(_mm_castsi128_ps(intact), _mm_cmplt_ps(len, rest)),
-                );
-                // A carrying lane is all ones, −1 as an integer.
-                evals[r] = _mm_sub_epi32(evals[r], _mm_castps_si128(carries));
-                let sc = _mm_and_ps(
-                    carries,
-                    _mm_div_ps(_mm_mul_ps(kk, _mm_sub_ps(len, rest)), len),
-                );
-                f0[r] = _mm_add_ps(f0[r], _mm_mul_ps(sc, d0));
-                f1[r] = _mm_add_ps(f1[r], _mm_mul_ps(sc, d1));
-                f2[r] = _mm_add_ps(f2[r], _mm_mul_ps(sc, d2));
-                ksum[r] = _mm_add_ps(ksum[r], _mm_and_ps(carries, kk));
+                let d0 = V::load(px, j).sub(x0[r]);
+                let d1 = V::load(py, j).sub(x1[r]);
+                let d2 = V::load(pz, j).sub(x2[r]);
+                let len = d0.mul(d0).add(d1.mul(d1)).add(d2.mul(d2)).sqrt();
+                let carries = V::and(valid, V::or(intact, len.lt(rest)));
+                evals[r] = V::count(evals[r], carries);
+                let sc = kk.mul(len.sub(rest)).div(len).only(carries);
+                f0[r] = f0[r].add(sc.mul(d0));
+                f1[r] = f1[r].add(sc.mul(d1));
+                f2[r] = f2[r].add(sc.mul(d2));
+                ksum[r] = ksum[r].add(kk.only(carries));
             }
         }
-        for r in 0..R {
-            let moves = _mm_cmpgt_ps(ksum[r], _mm_setzero_ps());
-            let dx0 = _mm_and_ps(moves, _mm_div_ps(f0[r], ksum[r]));
-            let dx1 = _mm_and_ps(moves, _mm_div_ps(f1[r], ksum[r]));
-            let dx2 = _mm_and_ps(moves, _mm_div_ps(f2[r], ksum[r]));
-            let n = _mm_sqrt_ps(_mm_add_ps(
-                _mm_add_ps(_mm_mul_ps(dx0, dx0), _mm_mul_ps(dx1, dx1)),
-                _mm_mul_ps(dx2, dx2),
-            ));
+        for r in 0..N {
+            let moves = ksum[r].gt(zero);
+            let dx0 = f0[r].div(ksum[r]).only(moves);
+            let dx1 = f1[r].div(ksum[r]).only(moves);
+            let dx2 = f2[r].div(ksum[r]).only(moves);
+            let n = dx0.mul(dx0).add(dx1.mul(dx1)).add(dx2.mul(dx2)).sqrt();
             // A lane that does not move keeps its position (x + 0 would turn −0 into +0).
-            let keep = |x: __m128, d: __m128| {
-                _mm_or_ps(_mm_and_ps(moves, _mm_add_ps(x, d)), _mm_andnot_ps(moves, x))
-            };
-            _mm_storeu_ps(out[r].p[0].as_mut_ptr(), keep(x0[r], dx0));
-            _mm_storeu_ps(out[r].p[1].as_mut_ptr(), keep(x1[r], dx1));
-            _mm_storeu_ps(out[r].p[2].as_mut_ptr(), keep(x2[r], dx2));
-            _mm_storeu_ps(out[r].n.as_mut_ptr(), n);
-            _mm_storeu_si128(out[r].evals.as_mut_ptr() as *mut __m128i, evals[r]);
-        }
-    }
-
-    /// [`Kernel::relax_rows`] with two rows per AVX2 vector: row `2p` in lanes 0–3 and row
-    /// `2p + 1` in lanes 4–7 of the `p`-th vector (the rows' cells are adjacent in the copy,
-    /// each half loaded on its own). Every lane performs the same operations in the same
-    /// order as [`Kernel::relax`], so the same bits; half the instructions of the four-lane
-    /// kernel for the same rows.
-    ///
-    /// # Safety
-    /// As [`Kernel::relax_rows`], and the CPU must have AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[inline]
-    #[allow(clippy::needless_range_loop)]
-    unsafe fn relax_pairs<const P: usize>(
-        &self,
-        buf: &Local,
-        bases: [[usize; 2]; P],
-        par: usize,
-        out: &mut [Lanes],
-    ) {
-        use std::arch::x86_64::*;
-        // Lanes j to j+3 of `p` in the low half, lanes i to i+3 in the high half (macros, not
-        // functions, so that they are compiled with this function's features).
-        macro_rules! ld {
-            ($p:expr, $j:expr) => {{
-                let [j, i]: [usize; 2] = $j;
-                _mm256_loadu2_m128(($p as *const f32).add(i), ($p as *const f32).add(j))
-            }};
-        }
-        macro_rules! ldi {
-            ($p:expr, $j:expr) => {
-                _mm256_castps_si256(ld!($p, $j))
-            };
-        }
-        let zero = _mm256_setzero_si256();
-        let (px, py, pz, rs) = (
-            buf.px.as_ptr(),
-            buf.py.as_ptr(),
-            buf.pz.as_ptr(),
-            buf.rs.as_ptr(),
-        );
-        let (kp, sp) = (buf.key.as_ptr(), buf.springs.as_ptr());
-        let gone = _mm256_set1_epi32(KEY_GONE as i32);
-        let same_bits = _mm256_set1_epi32(KEY_SAME as i32);
-        let ks = buf.kself.as_ptr();
-        let mut x0 = [_mm256_setzero_ps(); P];
-        let mut x1 = [_mm256_setzero_ps(); P];
-        let mut x2 = [_mm256_setzero_ps(); P];
-        let mut rv = [_mm256_setzero_ps(); P];
-        let mut kv = [zero; P];
-        let mut sv = [zero; P];
-        let mut kself = [_mm256_setzero_ps(); P];
-        let mut f0 = [_mm256_setzero_ps(); P];
-        let mut f1 = [_mm256_setzero_ps(); P];
-        let mut f2 = [_mm256_setzero_ps(); P];
-        let mut ksum = [_mm256_setzero_ps(); P];
-        let mut evals = [zero; P];
-        for r in 0..P {
-            let b = bases[r];
-            x0[r] = ld!(px, b);
-            x1[r] = ld!(py, b);
-            x2[r] = ld!(pz, b);
-            rv[r] = ld!(rs, b);
-            kv[r] = ldi!(kp, b);
-            sv[r] = ldi!(sp, b);
-            kself[r] = ld!(ks, b);
-            f1[r] = ld!(buf.wy.as_ptr(), b);
-        }
-        for k in 0..NEIGHBOURS {
-            let bv = _mm256_set1_epi32(1 << k);
-            let bw = _mm256_set1_epi32(1 << (k ^ 1));
-            let hr = _mm256_set1_ps(self.half_rest[k]);
-            let off = LOCAL_STRIDE[par][k];
-            for r in 0..P {
-                let j = bases[r].map(|b| (b as isize + off) as usize);
-                let kw = ldi!(kp, j);
-                let valid = _mm256_cmpeq_epi32(_mm256_and_si256(kw, gone), zero);
-                let sw = ldi!(sp, j);
-                let intact = _mm256_and_si256(
-                    _mm256_cmpeq_epi32(_mm256_and_si256(sv[r], bv), bv),
-                    _mm256_cmpeq_epi32(_mm256_and_si256(sw, bw), bw),
-                );
-                let rest = _mm256_mul_ps(hr, _mm256_add_ps(rv[r], ld!(rs, j)));
-                // Stiffness as in [`Kernel::relax_rows`].
-                let same = _mm256_cmpeq_epi32(
-                    _mm256_and_si256(_mm256_xor_si256(kv[r], kw), same_bits),
-                    zero,
-                );
-                let mut kk = _mm256_min_ps(kself[r], ld!(ks, j));
-                let im = _mm256_movemask_ps(_mm256_castsi256_ps(_mm256_andnot_si256(same, valid)));
-                if im != 0 {
-                    let (mut ka, mut kb, mut kl) = ([0u32; 8], [0u32; 8], [0.0f32; 8]);
-                    _mm256_storeu_si256(ka.as_mut_ptr() as *mut __m256i, kv[r]);
-                    _mm256_storeu_si256(kb.as_mut_ptr() as *mut __m256i, kw);
-                    _mm256_storeu_ps(kl.as_mut_ptr(), kk);
-                    for l in 0..8 {
-                        if im & (1 << l) != 0 {
-                            kl[l] =
-                                self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
-                        }
-                    }
-                    kk = _mm256_loadu_ps(kl.as_ptr());
+            let p = [
+                x0[r].add(dx0).or_else(moves, x0[r]),
+                x1[r].add(dx1).or_else(moves, x1[r]),
+                x2[r].add(dx2).or_else(moves, x2[r]),
+            ];
+            for q in 0..V::ROWS {
+                let o = &mut out[r * V::ROWS + q];
+                for a in 0..3 {
+                    p[a].store_row(q, o.p[a].as_mut_ptr());
                 }
-                let d0 = _mm256_sub_ps(ld!(px, j), x0[r]);
-                let d1 = _mm256_sub_ps(ld!(py, j), x1[r]);
-                let d2 = _mm256_sub_ps(ld!(pz, j), x2[r]);
-                let len = _mm256_sqrt_ps(_mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(d0, d0), _mm256_mul_ps(d1, d1)),
-                    _mm256_mul_ps(d2, d2),
-                ));
-                let carries = _mm256_and_ps(
-                    _mm256_castsi256_ps(valid),
-                    _mm256_or_ps(
-                        _mm256_castsi256_ps(intact),
-                        _mm256_cmp_ps::<_CMP_LT_OQ>(len, rest),
-                    ),
-                );
-                // A carrying lane is all ones, −1 as an integer.
-                evals[r] = _mm256_sub_epi32(evals[r], _mm256_castps_si256(carries));
-                let sc = _mm256_and_ps(
-                    carries,
-                    _mm256_div_ps(_mm256_mul_ps(kk, _mm256_sub_ps(len, rest)), len),
-                );
-                f0[r] = _mm256_add_ps(f0[r], _mm256_mul_ps(sc, d0));
-                f1[r] = _mm256_add_ps(f1[r], _mm256_mul_ps(sc, d1));
-                f2[r] = _mm256_add_ps(f2[r], _mm256_mul_ps(sc, d2));
-                ksum[r] = _mm256_add_ps(ksum[r], _mm256_and_ps(carries, kk));
+                n.store_row(q, o.n.as_mut_ptr());
+                V::store_row_int(evals[r], q, o.evals.as_mut_ptr());
             }
-        }
-        for r in 0..P {
-            let moves = _mm256_cmp_ps::<_CMP_GT_OQ>(ksum[r], _mm256_setzero_ps());
-            let dx0 = _mm256_and_ps(moves, _mm256_div_ps(f0[r], ksum[r]));
-            let dx1 = _mm256_and_ps(moves, _mm256_div_ps(f1[r], ksum[r]));
-            let dx2 = _mm256_and_ps(moves, _mm256_div_ps(f2[r], ksum[r]));
-            let n = _mm256_sqrt_ps(_mm256_add_ps(
-                _mm256_add_ps(_mm256_mul_ps(dx0, dx0), _mm256_mul_ps(dx1, dx1)),
-                _mm256_mul_ps(dx2, dx2),
-            ));
-            // A lane that does not move keeps its position (x + 0 would turn −0 into +0).
-            macro_rules! keep {
-                ($x:expr, $d:expr) => {
-                    _mm256_or_ps(
-                        _mm256_and_ps(moves, _mm256_add_ps($x, $d)),
-                        _mm256_andnot_ps(moves, $x),
-                    )
-                };
-            }
-            let [lo, hi] = &mut out[2 * r..2 * r + 2] else {
-                unreachable!("two rows per vector")
-            };
-            for a in 0..3 {
-                let v = keep!([x0[r], x1[r], x2[r]][a], [dx0, dx1, dx2][a]);
-                _mm256_storeu2_m128(hi.p[a].as_mut_ptr(), lo.p[a].as_mut_ptr(), v);
-            }
-            _mm256_storeu2_m128(hi.n.as_mut_ptr(), lo.n.as_mut_ptr(), n);
-            _mm256_storeu2_m128i(
-                hi.evals.as_mut_ptr() as *mut __m128i,
-                lo.evals.as_mut_ptr() as *mut __m128i,
-                evals[r],
-            );
         }
     }
 
@@ -990,7 +815,7 @@ impl Kernel<'_> {
     }
 
     /// [`Kernel::sweep_block_with`] compiled for AVX-512 (VL): the same operations in VEX/EVEX
-    /// form, with 32 vector registers, two rows per AVX2 vector ([`Kernel::relax_pairs`]),
+    /// form, with 32 vector registers, two rows per AVX2 vector ([`simd::Avx2`]),
     /// so the same bits.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
@@ -1073,13 +898,17 @@ impl Kernel<'_> {
                         unsafe {
                             let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
                             match (WIDE, nrows > 2) {
-                                (true, true) => self.relax_pairs::<2>(buf, pairs, par, &mut res),
-                                (true, false) => {
-                                    self.relax_pairs::<1>(buf, [pairs[0]], par, &mut res)
+                                (true, true) => {
+                                    self.relax_lanes::<Avx2, 2>(buf, pairs, par, &mut res)
                                 }
-                                (false, true) => self.relax_rows::<4>(buf, bases, par, &mut res),
+                                (true, false) => {
+                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[0]], par, &mut res)
+                                }
+                                (false, true) => {
+                                    self.relax_lanes::<Sse, 4>(buf, bases, par, &mut res)
+                                }
                                 (false, false) => {
-                                    self.relax_rows::<2>(buf, pairs[0], par, &mut res)
+                                    self.relax_lanes::<Sse, 2>(buf, pairs[0], par, &mut res)
                                 }
                             }
                         }
@@ -1579,7 +1408,7 @@ mod tests {
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4], par: usize) -> [Lanes; 4] {
         let mut out = [Lanes::default(); 4];
-        kern.relax_rows::<4>(buf, bases, par, &mut out);
+        kern.relax_lanes::<Sse, 4>(buf, bases, par, &mut out);
         out
     }
 
@@ -1588,7 +1417,7 @@ mod tests {
     #[target_feature(enable = "avx2")]
     unsafe fn rows_pairs(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
         let mut out = [Lanes::default(); 4];
-        kern.relax_pairs::<2>(buf, [[b[0], b[1]], [b[2], b[3]]], par, &mut out);
+        kern.relax_lanes::<Avx2, 2>(buf, [[b[0], b[1]], [b[2], b[3]]], par, &mut out);
         out
     }
 
@@ -1642,7 +1471,7 @@ mod tests {
                     let par = (1 + cx) & 1;
                     // SAFETY: the bases are inner cells of the padded buffer.
                     let mut rows = [Lanes::default(); 4];
-                    unsafe { kern.relax_rows::<4>(&buf, bases, par, &mut rows) };
+                    unsafe { kern.relax_lanes::<Sse, 4>(&buf, bases, par, &mut rows) };
                     let mut others = Vec::new();
                     if wide {
                         // SAFETY: as above, and the features were detected.
