@@ -5,7 +5,10 @@
 //! With `--unbalance`, also how far each step leaves the wall from equilibrium, measured
 //! independently of the solver (a full pass over the voxels, not part of the stage times).
 //!
-//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--unbalance] [--set KEY=VALUE ...]`
+//! With `--from DIR`, it continues the run in the output folder DIR (`deepweather run`) from
+//! its checkpoint instead, as that run would (nothing held wet): the solver late in a real run.
+//!
+//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--unbalance] [--set KEY=VALUE ...] [--from DIR]`
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::springs::{contact, movable, spring_force, strides};
@@ -63,8 +66,14 @@ fn main() {
     let steps: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(10);
     let mut o = Vec::new();
     let mut probe = false;
+    let mut from: Option<std::path::PathBuf> = None;
     let mut i = 3;
     while i < args.len() {
+        if args[i] == "--from" && i + 1 < args.len() {
+            from = Some(args[i + 1].clone().into());
+            i += 2;
+            continue;
+        }
         if args[i] == "--unbalance" {
             probe = true;
             i += 1;
@@ -76,10 +85,23 @@ fn main() {
         }
         i += 2;
     }
-    let scene = Scene::from_toml_str(preset(&name).unwrap(), &o).unwrap();
-    let mut sim = Simulation::new(scene, 0).unwrap();
+    let mut sim = match &from {
+        Some(dir) => {
+            let text = std::fs::read_to_string(dir.join("scene.toml")).unwrap();
+            let scene = Scene::from_toml_str(&text, &o).unwrap();
+            let path = dir.join("checkpoint.ckpt");
+            let bytes = deepweather_core::checkpoint::read(&path).unwrap();
+            Simulation::from_checkpoint(scene, &bytes, &path.display().to_string(), 0).unwrap()
+        }
+        None => {
+            let scene = Scene::from_toml_str(preset(&name).unwrap(), &o).unwrap();
+            Simulation::new(scene, 0).unwrap()
+        }
+    };
     for step in 0..steps {
-        wet(&mut sim);
+        if from.is_none() {
+            wet(&mut sim);
+        }
         sim.step();
         let sv = &sim.state.solver;
         let st = sim.stats();
@@ -90,10 +112,11 @@ fn main() {
             (0, 0.0)
         };
         println!(
-            "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
+            "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} step {:7.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
             sim.times.last[3].as_secs_f64() * 1e3,
             sim.times.last[4].as_secs_f64() * 1e3,
             sim.times.last[5].as_secs_f64() * 1e3,
+            sim.times.last.iter().map(|t| t.as_secs_f64()).sum::<f64>() * 1e3,
             sv.last_sweeps,
             sv.last_updates,
             sv.last_spring_evals,
