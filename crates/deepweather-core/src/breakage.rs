@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::lattice::NEIGHBOURS;
 use crate::sim::StepContext;
-use crate::springs::{partner, strain, strides, PairTable};
+use crate::springs::{break_springs, partner, strain, strides, PairTable};
 use crate::state::State;
 
 /// Runs the breakage stage for one step.
@@ -99,18 +99,14 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             out
         })
         .collect();
-    for (v, k) in found.into_iter().flatten() {
-        let (vi, k) = (v as usize, k as usize);
-        let Some(w) = partner(lattice, voxels, &stride, vi, k) else {
-            continue;
-        };
-        voxels.break_spring(lattice, v, k);
-        events.springs_broken += 1;
-        events.broken_this_step += 1;
-        for u in [vi, w] {
-            cracks.add_point(u as u32, voxels.pos[u]);
-            solver.broken_ends.push(u as u32);
-            solver.seeds.push(u as u32);
-        }
-    }
+    let ends: Vec<u32> = break_springs(lattice, voxels, &found)
+        .into_iter()
+        .flatten()
+        .collect();
+    let n = ends.len() as u64 / 2;
+    events.springs_broken += n;
+    events.broken_this_step += n;
+    cracks.add_points(&ends, &voxels.pos);
+    solver.broken_ends.extend_from_slice(&ends);
+    solver.seeds.extend_from_slice(&ends);
 }

@@ -24,7 +24,7 @@ use rayon::prelude::*;
 
 use crate::lattice::{Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::sim::StepContext;
-use crate::springs::{partner, strides};
+use crate::springs::{break_springs, partner, strides};
 use crate::state::State;
 use crate::voxel::VoxelSet;
 
@@ -83,6 +83,21 @@ impl CrackSet {
         self.link.push(NONE);
         self.removed.push(false);
         self.pending.push(id);
+    }
+
+    /// [`CrackSet::add_point`] for each voxel of `voxels` in order, at its position in
+    /// `pos`; the voxels that already have a point are found in parallel.
+    pub fn add_points(&mut self, voxels: &[u32], pos: &[[f32; 3]]) {
+        let known: Vec<bool> = voxels
+            .par_iter()
+            .with_min_len(1024)
+            .map(|v| self.by_voxel.contains_key(v))
+            .collect();
+        for (&v, known) in voxels.iter().zip(known) {
+            if !known {
+                self.add_point(v, pos[v as usize]);
+            }
+        }
     }
 
     fn find(&mut self, mut c: u32) -> u32 {
@@ -390,16 +405,10 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             })
             .collect()
     };
-    let stride = strides(lattice);
-    let mut ends = Vec::new();
-    for (v, k) in found.into_iter().flatten() {
-        let Some(w) = partner(lattice, voxels, &stride, v as usize, k as usize) else {
-            continue;
-        };
-        voxels.break_spring(lattice, v, k as usize);
-        ends.push(v);
-        ends.push(w as u32);
-    }
+    let ends: Vec<u32> = break_springs(lattice, voxels, &found)
+        .into_iter()
+        .flatten()
+        .collect();
     let n = ends.len() as u64 / 2;
     events.springs_broken += n;
     events.broken_this_step += n;

@@ -318,6 +318,25 @@ pub fn partner(
     Some(w as usize)
 }
 
+/// Breaks the intact springs of `found` (lists of voxel and direction), one by one in order:
+/// a spring met again, from either end, is already broken and skipped. Returns the two ends
+/// of each spring broken, in order (the listed voxel first).
+pub fn break_springs(
+    lattice: &Lattice,
+    voxels: &mut VoxelSet,
+    found: &[Vec<(u32, u8)>],
+) -> Vec<[u32; 2]> {
+    let stride = strides(lattice);
+    let mut broken = Vec::new();
+    for &(v, k) in found.iter().flatten() {
+        if let Some(w) = partner(lattice, voxels, &stride, v as usize, k as usize) {
+            voxels.break_spring(lattice, v, k as usize);
+            broken.push([v, w as u32]);
+        }
+    }
+    broken
+}
+
 /// Whether the solver moves voxel `v` (not fixed or fallen).
 #[inline]
 pub fn movable(voxels: &VoxelSet, v: usize) -> bool {
