@@ -204,6 +204,7 @@ impl CrackSet {
     fn join(&mut self, p: u32, near: &[u32], segments: &mut Vec<(u32, u32)>) {
         let pi = p as usize;
         let pos = self.points[pi];
+        // Step 3.1: join the nearest crack within r, or start one.
         let nearest = near.iter().copied().min_by(|&a, &b| {
             dist2(self.points[a as usize], pos)
                 .total_cmp(&dist2(self.points[b as usize], pos))
@@ -223,6 +224,7 @@ impl CrackSet {
             }
         };
         self.crack[pi] = cur;
+        // Steps 3.2 and 4: every point within r joins; cracks sharing points merge.
         for &q in near {
             let c = self.crack[q as usize];
             let rc = self.find(c);
