@@ -14,11 +14,9 @@ use std::arch::x86_64::*;
 pub const MAX_LANES: usize = 8;
 
 /// A vector of [`Simd::ROWS`] rows of four f32 lanes, with its integer vector and its mask.
-///
-/// # Safety
-/// The methods use the CPU features named by the implementing type: they may be called only
-/// where those were detected.
-pub unsafe trait Simd: Copy {
+/// The unsafe methods use the CPU features named by the implementing type: callers must have
+/// detected them (and pass pointers valid for the lanes read or written).
+pub trait Simd: Copy {
     /// Rows of four lanes per vector.
     const ROWS: usize;
     /// Lanes per vector.
@@ -76,8 +74,8 @@ pub struct Sse(__m128);
 #[derive(Clone, Copy)]
 pub struct Avx2(__m256);
 
-// SAFETY: SSE2 is part of x86-64.
-unsafe impl Simd for Sse {
+// SSE2 is part of x86-64.
+impl Simd for Sse {
     const ROWS: usize = 1;
     type At = usize;
     type Int = __m128i;
@@ -198,8 +196,7 @@ unsafe impl Simd for Sse {
     }
 }
 
-// SAFETY: the type's doc: called only where AVX2 was detected.
-unsafe impl Simd for Avx2 {
+impl Simd for Avx2 {
     const ROWS: usize = 2;
     type At = [usize; 2];
     type Int = __m256i;
