@@ -1,6 +1,7 @@
 //! Mechanics probe on a preset with its iron, rust and pipe cavities held saturated (the
 //! `deepweather bench` scenario): per step, the springs stage's time, sweeps, voxel updates,
-//! the voxels left unconverged and the springs broken.
+//! the voxels left unconverged and the springs broken; the water stage's time and its
+//! guessed walks so far (applied / walked again); at the end the state's digest.
 //!
 //! With `--unbalance`, also how far each step leaves the wall from equilibrium, measured
 //! independently of the solver (a full pass over the voxels, not part of the stage times).
@@ -112,7 +113,7 @@ fn main() {
             (0, 0.0)
         };
         println!(
-            "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} step {:7.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e}",
+            "step {step:4} off {n_off:7} {sum_off:.3e} springs {:8.2} ms breakage {:6.2} cracks {:6.2} step {:7.2} sweeps {:3} updates {:9} evals {:10} residual {:7} touched {:7} broken {:7} loose {:6} fallen {:6} disp {:.2e} water {:6.2} ms guesses {}/{}",
             sim.times.last[3].as_secs_f64() * 1e3,
             sim.times.last[4].as_secs_f64() * 1e3,
             sim.times.last[5].as_secs_f64() * 1e3,
@@ -126,7 +127,11 @@ fn main() {
             g("loose_voxels"),
             g("fallen_voxels"),
             g("max_displacement_m"),
+            sim.times.last[0].as_secs_f64() * 1e3,
+            sim.state.moisture.guesses.applied,
+            sim.state.moisture.guesses.redone,
         );
         let _ = std::io::Write::flush(&mut std::io::stdout());
     }
+    println!("digest {:016x}", sim.digest());
 }

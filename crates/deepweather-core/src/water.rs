@@ -195,6 +195,20 @@ pub struct MoistureState {
     exposed: Vec<u32>,
     #[serde(skip)]
     geometry_key: Option<(usize, u64, u64)>,
+    /// Walks guessed in parallel ([`run_particles`]) since setup: applied, and walked again
+    /// in order. Not state: they depend on the thread count, which the results do not.
+    #[serde(skip)]
+    pub guesses: GuessCounters,
+}
+
+/// How the parallel guesses of the particles' walks fared (cumulative).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GuessCounters {
+    /// Guessed walks that read what the walk in order read: applied as they were.
+    pub applied: u64,
+    /// Guessed walks in which a roulette came out otherwise at the saturation an earlier
+    /// particle had left: walked again.
+    pub redone: u64,
 }
 
 /// Rebuilds the water setup of a resumed run, keeping the state parts of `saved`.
@@ -518,11 +532,17 @@ impl Walk<'_> {
         }
     }
 
+    /// Whether voxel `v`, at saturation `s`, absorbs a particle that draws `u` (Eq. 6).
     #[inline]
-    fn absorbs(&self, v: usize, s: f32, rng: &mut Rng) -> bool {
+    fn absorbs_at(&self, v: usize, s: f32, u: f64) -> bool {
         let t = &self.tables[self.material[v] as usize];
         let x = (s.clamp(0.0, 1.0) as f64 * (ABSORPTION_TABLE - 1) as f64) as usize;
-        rng.uniform() < t[x] as f64
+        u < t[x] as f64
+    }
+
+    #[inline]
+    fn absorbs(&self, v: usize, s: f32, rng: &mut Rng) -> bool {
+        self.absorbs_at(v, s, rng.uniform())
     }
 }
 
@@ -654,6 +674,10 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         batch.push(i);
     }
     let mut next: Vec<usize> = Vec::new();
+    let mut undo = Vec::new();
+    let mut marks = Marks::new(walk.material.len());
+    let guessing = rayon::current_num_threads() > 1;
+    let mut guessed = moisture.guesses;
     while !batch.is_empty() {
         // The wave's fliers; in the first wave the others were walking when the step began
         // (only a particle's own moves change its flags, so they are the same below).
@@ -663,23 +687,73 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             .filter(|&i| particles.flags[i] & WALKING == 0)
             .collect();
         let mut flights = fly_all(&walk, &flying, &trips).into_iter();
+        let ends: Vec<Option<Flight>> = batch
+            .iter()
+            .map(|&i| {
+                (particles.flags[i] & WALKING == 0).then(|| {
+                    let (fl, end) = flights.next().expect("one flight per flier");
+                    trips[i].fl = fl;
+                    end
+                })
+            })
+            .collect();
+        // With more than one thread the walks are first guessed in parallel against the
+        // saturations as they are now; in particle order each guess whose roulettes come
+        // out as they would in order is applied ([`apply`]), and the others walk again.
+        let guesses = if guessing && batch.len() >= 2 * GUESS_CHUNK {
+            guess_all(&walk, particles, &trips, &batch, &ends, sat)
+        } else {
+            Vec::new()
+        };
         next.clear();
-        for &i in &batch {
-            let end = if particles.flags[i] & WALKING == 0 {
-                let (fl, end) = flights.next().expect("one flight per flier");
-                trips[i].fl = fl;
-                Some(end)
-            } else {
-                None
+        for (j, &i) in batch.iter().enumerate() {
+            let applied = guesses.get(j / GUESS_CHUNK).and_then(|(g, log)| {
+                let g = &g[j % GUESS_CHUNK];
+                let log = &log[g.log.clone()];
+                let w0 = particles.water_l[i];
+                let carry = &mut water.carry_l;
+                let left = apply(&walk, log, w0, sat, carry, &mut marks, &mut undo)?;
+                Some((
+                    Walker {
+                        water_l: left,
+                        ..g.p
+                    },
+                    g.trip.clone(),
+                    g.next,
+                ))
+            });
+            if !guesses.is_empty() {
+                match applied {
+                    Some(_) => guessed.applied += 1,
+                    None => guessed.redone += 1,
+                }
+            }
+            let then = match applied {
+                Some((p, trip, then)) => {
+                    p.put(particles, i);
+                    trips[i] = trip;
+                    then
+                }
+                None => {
+                    let mut p = Walker::take(particles, i);
+                    let mut soil = Direct {
+                        sat,
+                        carry: &mut water.carry_l,
+                        marks: &mut marks,
+                    };
+                    let then = resume(&walk, &mut p, &mut trips[i], ends[j], &mut soil);
+                    p.put(particles, i);
+                    then
+                }
             };
-            let trip = &mut trips[i];
-            let fate = match resume(&walk, particles, i, trip, end, sat, &mut water.carry_l) {
+            let fate = match then {
                 Next::Fly => {
                     next.push(i);
                     continue;
                 }
                 Next::Done(fate) => fate,
             };
+            let trip = &trips[i];
             counters.flight_substeps += trip.fl.flights as u64;
             counters.hops += trip.hops as u64;
             let w = particles.water_l[i];
@@ -691,9 +765,11 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
             }
             keep[i] = false;
         }
+        marks.clear();
         std::mem::swap(&mut batch, &mut next);
     }
     moisture.counters = counters;
+    moisture.guesses = guessed;
     particles.retain(&keep);
 }
 
@@ -779,6 +855,7 @@ impl Trip {
 }
 
 /// What a particle does after [`resume`].
+#[derive(Clone, Copy, Debug)]
 enum Next {
     /// Flies from `trip.fl` in the next wave.
     Fly,
@@ -944,19 +1021,17 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
     }
 }
 
-/// Moves particle `i` on from where its flight ended (`end`), or, with `None`, from the cell
+/// Moves particle `p` on from where its flight ended (`end`), or, with `None`, from the cell
 /// it is walking in: it lands, slides or walks, until it is absorbed, runs off, drains, runs
 /// out of this step's budget ([`Next::Done`]), or takes off again ([`Next::Fly`], from
-/// `trip.fl`).
+/// `trip.fl`). Its roulettes read and deposit through `soil`.
 #[allow(clippy::too_many_arguments)]
-fn resume(
+fn resume<S: Soil>(
     walk: &Walk,
-    ps: &mut ParticleSet,
-    i: usize,
+    p: &mut Walker,
     trip: &mut Trip,
     end: Option<Flight>,
-    sat: &mut [f32],
-    carry: &mut f64,
+    soil: &mut S,
 ) -> Next {
     let lat = walk.lat;
     let h = lat.h;
@@ -965,8 +1040,8 @@ fn resume(
     if let Some(end) = end {
         let (cell, vox, prev) = match end {
             Flight::Paused => {
-                ps.pos[i] = fl.p.map(|x| x as f32);
-                ps.vel[i] = fl.v.map(|x| x as f32);
+                p.pos = fl.p.map(|x| x as f32);
+                p.vel = fl.v.map(|x| x as f32);
                 return Next::Done(Fate::Alive);
             }
             Flight::Left => {
@@ -981,13 +1056,13 @@ fn resume(
         };
         let m = walk.material[vox] as usize;
         let mp = &walk.params[m];
-        let entered = ps.flags[i] & ENTERED != 0;
+        let entered = p.flags & ENTERED != 0;
         if !mp.porous {
             if !entered {
                 return Next::Done(Fate::RunOff);
             }
             // Inside a crack: slide down along the obstacle.
-            return slide_on(walk, ps, i, fl, prev);
+            return slide_on(walk, p, fl, prev);
         }
         // Landing on a porous surface: ponded intake gives it `tries` entries.
         let n = stochastic_round(walk.tries[m], rng);
@@ -995,19 +1070,19 @@ fn resume(
             return Next::Done(Fate::RunOff);
         }
         let n = n.max(1);
-        ps.flags[i] |= ENTERED;
+        p.flags |= ENTERED;
         if mp.film {
             // Film (iron): deposit or run on; it cannot be entered.
-            if soak(walk, sat, vox, &mut ps.water_l[i], carry, rng) {
+            if soil.soak(walk, vox, &mut p.water_l, rng) {
                 return Next::Done(Fate::Absorbed);
             }
-            return slide_on(walk, ps, i, fl, prev);
+            return slide_on(walk, p, fl, prev);
         }
-        ps.tries[i] = n - 1;
-        ps.flags[i] |= WALKING;
-        ps.cell[i] = cell as u32;
+        p.tries = n - 1;
+        p.flags |= WALKING;
+        p.cell = cell as u32;
         // Roulette at the cell it lands in.
-        if soak(walk, sat, vox, &mut ps.water_l[i], carry, rng) {
+        if soil.soak(walk, vox, &mut p.water_l, rng) {
             return Next::Done(Fate::Absorbed);
         }
     }
@@ -1018,13 +1093,13 @@ fn resume(
             return Next::Done(Fate::Alive);
         }
         trip.hops += 1;
-        let c = ps.cell[i] as usize;
+        let c = p.cell as usize;
         let Some(vc) = walk.voxel_at(c) else {
             // The voxel under it fell or moved: fly from here.
-            ps.flags[i] &= !WALKING;
+            p.flags &= !WALKING;
             let cc = lat.cell_centre(c);
-            ps.pos[i] = cc.map(|x| x as f32);
-            ps.vel[i] = [0.0; 3];
+            p.pos = cc.map(|x| x as f32);
+            p.vel = [0.0; 3];
             break;
         };
         let m = walk.material[vc] as usize;
@@ -1054,7 +1129,7 @@ fn resume(
             total += cond[k];
         }
         if total <= 0.0 {
-            ps.flags[i] |= STUCK;
+            p.flags |= STUCK;
             return Next::Done(Fate::Alive);
         }
         let mut u = rng.uniform() * total;
@@ -1068,10 +1143,10 @@ fn resume(
         }
         match kind[k] {
             1 => {
-                if ps.tries[i] > 0 {
+                if p.tries > 0 {
                     // Back out onto the ponded surface: re-enters the same cell.
-                    ps.tries[i] -= 1;
-                    if soak(walk, sat, vc, &mut ps.water_l[i], carry, rng) {
+                    p.tries -= 1;
+                    if soil.soak(walk, vc, &mut p.water_l, rng) {
                         return Next::Done(Fate::Absorbed);
                     }
                     continue;
@@ -1081,21 +1156,20 @@ fn resume(
                 let cc = lat.cell_centre(c);
                 let nc = lat.cell_centre(n);
                 let o = OFFSETS[k];
-                ps.flags[i] &= !WALKING;
-                ps.pos[i] =
-                    [0, 1, 2].map(|a| (0.5 * (cc[a] + nc[a]) + 0.01 * h * o[a] as f64) as f32);
-                ps.vel[i] = o.map(|x| (x as f64 * FILM_SPEED_M_S) as f32);
+                p.flags &= !WALKING;
+                p.pos = [0, 1, 2].map(|a| (0.5 * (cc[a] + nc[a]) + 0.01 * h * o[a] as f64) as f32);
+                p.vel = o.map(|x| (x as f64 * FILM_SPEED_M_S) as f32);
                 break;
             }
             2 => {
-                if soak(walk, sat, nbv[k], &mut ps.water_l[i], carry, rng) {
+                if soil.soak(walk, nbv[k], &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
             _ => {
                 let n = nbs[k].expect("porous neighbour");
-                ps.cell[i] = n as u32;
-                if soak(walk, sat, nbv[k], &mut ps.water_l[i], carry, rng) {
+                p.cell = n as u32;
+                if soil.soak(walk, nbv[k], &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
@@ -1105,43 +1179,268 @@ fn resume(
         return Next::Done(Fate::Alive);
     }
     // Takes off from where the walk left it.
-    fl.p = ps.pos[i].map(|x| x as f64);
-    fl.v = ps.vel[i].map(|x| x as f64);
+    fl.p = p.pos.map(|x| x as f64);
+    fl.v = p.vel.map(|x| x as f64);
     Next::Fly
 }
 
-/// Russian roulette at voxel `v`; when it absorbs, the particle deposits its water there
-/// (`water`, less what fits). Returns whether the particle is used up.
-#[inline]
-fn soak(
-    walk: &Walk,
-    sat: &mut [f32],
-    v: usize,
-    water: &mut f64,
-    carry: &mut f64,
-    rng: &mut Rng,
-) -> bool {
-    if !walk.absorbs(v, sat[v], rng) {
-        return false;
-    }
-    *water = deposit(
-        &mut sat[v],
-        walk.cap_l[walk.material[v] as usize],
-        *water,
-        carry,
-    );
-    *water <= 0.0
+/// One particle's fields while it moves ([`resume`]), taken out of the set and put back.
+#[derive(Clone, Copy, Debug)]
+struct Walker {
+    pos: [f32; 3],
+    vel: [f32; 3],
+    water_l: f64,
+    cell: u32,
+    tries: u16,
+    flags: u8,
 }
 
-/// Particle `i`, which flew into an obstacle from `prev`, slides down along it: it flies on
+impl Walker {
+    fn take(ps: &ParticleSet, i: usize) -> Walker {
+        Walker {
+            pos: ps.pos[i],
+            vel: ps.vel[i],
+            water_l: ps.water_l[i],
+            cell: ps.cell[i],
+            tries: ps.tries[i],
+            flags: ps.flags[i],
+        }
+    }
+
+    fn put(&self, ps: &mut ParticleSet, i: usize) {
+        ps.pos[i] = self.pos;
+        ps.vel[i] = self.vel;
+        ps.water_l[i] = self.water_l;
+        ps.cell[i] = self.cell;
+        ps.tries[i] = self.tries;
+        ps.flags[i] = self.flags;
+    }
+}
+
+/// Where a walk's roulettes read and deposit: the saturations themselves ([`Direct`]), or a
+/// guess against the saturations at the start of the wave ([`Guess`]), applied later, in
+/// particle order, where it read what [`Direct`] would have read ([`apply`]).
+trait Soil {
+    /// Russian roulette at voxel `v`; when it absorbs, the particle deposits its water there
+    /// (`water`, less what fits). Returns whether the particle is used up.
+    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool;
+}
+
+/// The saturations and the rounding carry of the step, read and written in place; each
+/// voxel deposited into is marked.
+struct Direct<'a> {
+    sat: &'a mut [f32],
+    carry: &'a mut f64,
+    marks: &'a mut Marks,
+}
+
+impl Soil for Direct<'_> {
+    #[inline]
+    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool {
+        if !walk.absorbs(v, self.sat[v], rng) {
+            return false;
+        }
+        let cap = walk.cap_l[walk.material[v] as usize];
+        *water = deposit(&mut self.sat[v], cap, *water, self.carry);
+        self.marks.set(v);
+        *water <= 0.0
+    }
+}
+
+/// The voxels deposited into in the current wave: a bit each, and their list, to clear them
+/// for the next. A guessed roulette at a voxel without a mark read the saturation it has.
+struct Marks {
+    bits: Vec<u64>,
+    list: Vec<u32>,
+}
+
+impl Marks {
+    fn new(voxels: usize) -> Marks {
+        Marks {
+            bits: vec![0; voxels.div_ceil(64)],
+            list: Vec::new(),
+        }
+    }
+
+    #[inline]
+    fn set(&mut self, v: usize) {
+        let (w, b) = (v / 64, 1u64 << (v % 64));
+        if self.bits[w] & b == 0 {
+            self.bits[w] |= b;
+            self.list.push(v as u32);
+        }
+    }
+
+    #[inline]
+    fn has(&self, v: usize) -> bool {
+        self.bits[v / 64] >> (v % 64) & 1 != 0
+    }
+
+    fn clear(&mut self) {
+        for &v in &self.list {
+            self.bits[v as usize / 64] = 0;
+        }
+        self.list.clear();
+    }
+}
+
+/// One roulette of a guessed walk: at voxel `v` it drew `u`, absorbed or not, and whether
+/// that used the particle up.
+#[derive(Clone, Copy, Debug)]
+struct Soak {
+    v: u32,
+    absorbed: bool,
+    done: bool,
+    u: f64,
+}
+
+/// A walk guessed against `sat`, the saturations at the start of its wave, and what the
+/// particle itself deposited on the way (`own`). It changes nothing shared; it logs each
+/// roulette for [`apply`]. Its carry starts at 0: only whether a deposit used the particle
+/// up matters to the walk, and [`apply`] checks that with the real carry.
+struct Guess<'a> {
+    sat: &'a [f32],
+    own: Vec<(u32, f32)>,
+    carry: f64,
+    log: &'a mut Vec<Soak>,
+}
+
+impl Soil for Guess<'_> {
+    #[inline]
+    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool {
+        let read = match self.own.iter().rev().find(|o| o.0 as usize == v) {
+            Some(&(_, s)) => s,
+            None => self.sat[v],
+        };
+        let u = rng.uniform();
+        let absorbed = walk.absorbs_at(v, read, u);
+        let mut done = false;
+        if absorbed {
+            let mut s = read;
+            let cap = walk.cap_l[walk.material[v] as usize];
+            *water = deposit(&mut s, cap, *water, &mut self.carry);
+            self.own.push((v as u32, s));
+            done = *water <= 0.0;
+        }
+        self.log.push(Soak {
+            v: v as u32,
+            absorbed,
+            done,
+            u,
+        });
+        done
+    }
+}
+
+/// Applies a guessed walk's roulettes (`log`) in order to `sat` and `carry`, for a particle
+/// that started the walk with `water` litres. A roulette draws the same `u` in order as in
+/// the guess as long as every roulette before it came out the same. So where each one, at
+/// the saturation its voxel has now, absorbs or not as guessed, and each deposit uses the
+/// particle up or not as guessed, every draw and turn of the walk is the one [`Direct`]
+/// would have made: this returns the water the particle has left. Otherwise it undoes what
+/// it applied (`undo` is scratch) and returns `None`. A roulette at a voxel nobody has
+/// deposited into in this wave (no mark) read what the voxel has now, so it comes out as
+/// guessed without a look; each deposit marks its voxel (a walk undone leaves its marks,
+/// which only costs later roulettes a look).
+fn apply(
+    walk: &Walk,
+    log: &[Soak],
+    mut water: f64,
+    sat: &mut [f32],
+    carry: &mut f64,
+    marks: &mut Marks,
+    undo: &mut Vec<(u32, f32)>,
+) -> Option<f64> {
+    let carry0 = *carry;
+    undo.clear();
+    for r in log {
+        let v = r.v as usize;
+        let mut ok = !marks.has(v) || walk.absorbs_at(v, sat[v], r.u) == r.absorbed;
+        if ok && r.absorbed {
+            undo.push((r.v, sat[v]));
+            let cap = walk.cap_l[walk.material[v] as usize];
+            water = deposit(&mut sat[v], cap, water, carry);
+            marks.set(v);
+            ok = (water <= 0.0) == r.done;
+        }
+        if !ok {
+            for &(v, s) in undo.iter().rev() {
+                sat[v as usize] = s;
+            }
+            *carry = carry0;
+            return None;
+        }
+    }
+    Some(water)
+}
+
+/// A particle's walk guessed by [`guess_all`]: its fields and trip after it, what it does
+/// next, and its roulettes (`log`, a range of its chunk's log).
+struct Guessed {
+    p: Walker,
+    trip: Trip,
+    next: Next,
+    log: std::ops::Range<usize>,
+}
+
+/// Particles per chunk of [`guess_all`].
+const GUESS_CHUNK: usize = 32;
+
+/// Guesses the walks of the wave's particles `batch` (their flights ended at `ends`) in
+/// parallel, each against `sat` as it is at the start of the wave: per chunk of
+/// [`GUESS_CHUNK`], the guesses and their roulettes.
+fn guess_all(
+    walk: &Walk,
+    ps: &ParticleSet,
+    trips: &[Trip],
+    batch: &[usize],
+    ends: &[Option<Flight>],
+    sat: &[f32],
+) -> Vec<(Vec<Guessed>, Vec<Soak>)> {
+    batch
+        .par_chunks(GUESS_CHUNK)
+        .zip(ends.par_chunks(GUESS_CHUNK))
+        .map(|(who, ends)| {
+            let mut log = Vec::new();
+            let mut own = Vec::new();
+            let guesses = who
+                .iter()
+                .zip(ends)
+                .map(|(&i, &end)| {
+                    let mut p = Walker::take(ps, i);
+                    let mut trip = trips[i].clone();
+                    let start = log.len();
+                    own.clear();
+                    let mut soil = Guess {
+                        sat,
+                        own: std::mem::take(&mut own),
+                        carry: 0.0,
+                        log: &mut log,
+                    };
+                    let next = resume(walk, &mut p, &mut trip, end, &mut soil);
+                    own = soil.own;
+                    Guessed {
+                        p,
+                        trip,
+                        next,
+                        log: start..log.len(),
+                    }
+                })
+                .collect();
+            (guesses, log)
+        })
+        .collect()
+}
+
+/// Particle `p`, which flew into an obstacle from `prev`, slides down along it: it flies on
 /// from there, or pools (stuck) when the cell below is blocked too.
-fn slide_on(walk: &Walk, ps: &mut ParticleSet, i: usize, fl: &mut Flier, prev: [f64; 3]) -> Next {
+fn slide_on(walk: &Walk, p: &mut Walker, fl: &mut Flier, prev: [f64; 3]) -> Next {
     fl.p = prev;
     if slide(walk, &mut fl.p, &mut fl.v) {
         return Next::Fly;
     }
-    ps.flags[i] |= STUCK;
-    ps.pos[i] = fl.p.map(|x| x as f32);
+    p.flags |= STUCK;
+    p.pos = fl.p.map(|x| x as f32);
     Next::Done(Fate::Alive)
 }
 
@@ -1695,16 +1994,8 @@ mod tests {
     use super::*;
     use crate::Simulation;
 
-    /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
-    /// it: same end, position, velocity, time left and substeps, over holes in the wall,
-    /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
-    #[test]
-    fn lanes_fly_the_bits_of_the_single_flight() {
-        #[cfg(target_arch = "x86_64")]
-        if !is_x86_feature_detected!("avx") {
-            return;
-        }
-        let text = r#"
+    /// A small plaster-on-brick wall in light rain.
+    const TINY: &str = r#"
 [patch]
 size = [0.03, 0.04, 0.02]
 h = 0.002
@@ -1722,8 +2013,110 @@ rain_mm_h = 10.0
 dt = 1.0
 steps = 1
 "#;
-        let mut sim = Simulation::new(Scene::from_toml_str(text, &[]).expect("scene"), 0)
-            .expect("simulation");
+
+    fn tiny() -> Simulation {
+        Simulation::new(Scene::from_toml_str(TINY, &[]).expect("scene"), 0).expect("simulation")
+    }
+
+    /// The walk over `st`, each material holding `cap_l` litres.
+    fn walk_of(st: &State, cap_l: f64) -> Walk<'_> {
+        let lat = &st.lattice;
+        Walk {
+            lat,
+            material: &st.voxels.material,
+            flags: &st.voxels.flags,
+            params: &st.moisture.params,
+            tables: &st.moisture.tables,
+            cap_l: [cap_l; MATERIAL_COUNT],
+            tries: [1.0; MATERIAL_COUNT],
+            dt: 1.0,
+            clear_below: clear_planes(lat) * lat.nx * lat.ny,
+            hops: Hops::new(&st.moisture.params),
+            div: fast_div(lat),
+        }
+    }
+
+    /// A guessed walk is applied only where, at the saturations now, every roulette comes
+    /// out as guessed and every deposit uses the particle up or not as guessed; otherwise
+    /// nothing it applied stays.
+    #[test]
+    fn a_guess_is_applied_only_where_it_is_the_walk_in_order() {
+        let mut sim = tiny();
+        let st = &mut sim.state;
+        let mut sat = st.voxels.saturation.clone();
+        let walk = walk_of(st, 1e-3);
+        let porous: Vec<usize> = (0..sat.len())
+            .filter(|&v| walk.params[walk.material[v] as usize].porous)
+            .take(2)
+            .collect();
+        let (v, w) = (porous[0], porous[1]);
+        let soak = |v: usize, absorbed: bool, done: bool| Soak {
+            v: v as u32,
+            absorbed,
+            done,
+            u: 0.0,
+        };
+        let mut undo = Vec::new();
+        let mut carry = 0.0;
+        let mut marks = Marks::new(sat.len());
+        // Earlier particles of the wave left `v` at `sv` and `w` at `sw`.
+        let mut apply_to = |log: &[Soak], sv: f32, sw: f32, carry: &mut f64| {
+            sat[v] = sv;
+            sat[w] = sw;
+            marks.set(v);
+            marks.set(w);
+            let left = apply(&walk, log, 1e-4, &mut sat, carry, &mut marks, &mut undo);
+            (left, sat[v], sat[w])
+        };
+        // Absorbed and used up at s = 0.2: a tenth of the voxel.
+        let (left, sv, _) = apply_to(&[soak(v, true, true)], 0.2, 0.0, &mut carry);
+        assert_eq!(left, Some(0.0));
+        assert!((sv - 0.3).abs() < 1e-6, "{sv}");
+        // The same guess where an earlier particle nearly filled the voxel: the deposit
+        // overflows, so the particle goes on; not the guessed walk.
+        let c0 = carry;
+        let (left, sv, _) = apply_to(&[soak(v, true, true)], 0.95, 0.0, &mut carry);
+        assert_eq!((left, sv, carry), (None, 0.95, c0));
+        // A roulette guessed not to absorb, where the voxel absorbs the draw now.
+        let (left, _, _) = apply_to(&[soak(v, false, false)], 0.2, 0.0, &mut carry);
+        assert_eq!(left, None);
+        // A saturated voxel absorbs nothing, as guessed.
+        let (left, _, _) = apply_to(&[soak(v, false, false)], 1.0, 0.0, &mut carry);
+        assert_eq!(left, Some(1e-4));
+        // An overflow as guessed, then a roulette that comes out otherwise: the first
+        // deposit is undone.
+        let log = [soak(v, true, false), soak(w, false, false)];
+        let (left, sv, sw) = apply_to(&log, 0.95, 0.2, &mut carry);
+        assert_eq!((left, sv, sw, carry), (None, 0.95, 0.2, c0));
+        let log = [soak(v, true, false), soak(w, true, true)];
+        let (left, sv, sw) = apply_to(&log, 0.95, 0.2, &mut carry);
+        assert_eq!((left, sv), (Some(0.0), 1.0));
+        assert!((sw - 0.25).abs() < 1e-6, "{sw}");
+        // Where nobody deposited in this wave the guess read what is there: no look.
+        marks.clear();
+        let mut c = 0.0;
+        let left = apply(
+            &walk,
+            &[soak(v, false, false)],
+            1e-4,
+            &mut sat,
+            &mut c,
+            &mut marks,
+            &mut undo,
+        );
+        assert_eq!(left, Some(1e-4));
+    }
+
+    /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
+    /// it: same end, position, velocity, time left and substeps, over holes in the wall,
+    /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
+    #[test]
+    fn lanes_fly_the_bits_of_the_single_flight() {
+        #[cfg(target_arch = "x86_64")]
+        if !is_x86_feature_detected!("avx") {
+            return;
+        }
+        let mut sim = tiny();
         let mut rng = Rng::new(7, Stream::Walk, 0, 0);
         let st = &mut sim.state;
         let lat = &mut st.lattice;
@@ -1732,20 +2125,8 @@ steps = 1
                 lat.occupancy[c] = EMPTY;
             }
         }
-        let lat = &st.lattice;
-        let walk = Walk {
-            lat,
-            material: &st.voxels.material,
-            flags: &st.voxels.flags,
-            params: &st.moisture.params,
-            tables: &st.moisture.tables,
-            cap_l: [0.0; MATERIAL_COUNT],
-            tries: [1.0; MATERIAL_COUNT],
-            dt: 1.0,
-            clear_below: clear_planes(lat) * lat.nx * lat.ny,
-            hops: Hops::new(&st.moisture.params),
-            div: fast_div(lat),
-        };
+        let walk = walk_of(st, 0.0);
+        let lat = walk.lat;
         let ext = [
             lat.nx as f64 * lat.h,
             lat.ny as f64 * lat.h,

@@ -505,3 +505,33 @@ fn rain_saturates_iron_pipe_behind_plaster() {
         );
     }
 }
+
+/// The walks guessed in parallel (2 threads) are the walks in order: in heavy rain on a
+/// small wall many guesses are applied and many read a saturation an earlier particle of the
+/// wave had changed and are walked again, and the state is the 1-thread state bit for bit.
+#[test]
+fn guessed_walks_are_the_walks_in_order() {
+    let s = scene(
+        "small-wall",
+        &[
+            ("simulation.transport", "\"particles\""),
+            ("simulation.dt", "10.0"),
+            ("rain.particles_per_s", "2000.0"),
+        ],
+    );
+    let mut a = Simulation::new(s.clone(), 1).unwrap();
+    let mut b = Simulation::new(s, 2).unwrap();
+    for _ in 0..20 {
+        a.step();
+        b.step();
+        assert_eq!(a.digest(), b.digest());
+    }
+    assert_eq!(a.state.particles, b.state.particles);
+    assert_eq!(
+        a.state.moisture.guesses,
+        Default::default(),
+        "1 thread walks in order"
+    );
+    let g = b.state.moisture.guesses;
+    assert!(g.applied > 1000 && g.redone > 10, "{g:?}");
+}
