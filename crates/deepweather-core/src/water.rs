@@ -201,7 +201,8 @@ pub struct MoistureState {
     pub guesses: GuessCounters,
 }
 
-/// How the parallel guesses of the particles' walks fared (cumulative).
+/// How the parallel guesses of the particles' walks fared (cumulative), counting the
+/// guesses with at least one roulette (the others cannot come out otherwise).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GuessCounters {
     /// Guessed walks that read what the walk in order read: applied as they were.
@@ -707,9 +708,11 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         };
         next.clear();
         for (j, &i) in batch.iter().enumerate() {
+            let mut rolled = false;
             let applied = guesses.get(j / GUESS_CHUNK).and_then(|(g, log)| {
                 let g = &g[j % GUESS_CHUNK];
                 let log = &log[g.log.clone()];
+                rolled = !log.is_empty();
                 let w0 = particles.water_l[i];
                 let carry = &mut water.carry_l;
                 let left = apply(&walk, log, w0, sat, carry, &mut marks, &mut undo)?;
@@ -722,11 +725,10 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
                     g.next,
                 ))
             });
-            if !guesses.is_empty() {
-                match applied {
-                    Some(_) => guessed.applied += 1,
-                    None => guessed.redone += 1,
-                }
+            match applied {
+                Some(_) if rolled => guessed.applied += 1,
+                None if rolled => guessed.redone += 1,
+                _ => {}
             }
             let then = match applied {
                 Some((p, trip, then)) => {
@@ -1025,7 +1027,6 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
 /// it is walking in: it lands, slides or walks, until it is absorbed, runs off, drains, runs
 /// out of this step's budget ([`Next::Done`]), or takes off again ([`Next::Fly`], from
 /// `trip.fl`). Its roulettes read and deposit through `soil`.
-#[allow(clippy::too_many_arguments)]
 fn resume<S: Soil>(
     walk: &Walk,
     p: &mut Walker,
@@ -2092,8 +2093,10 @@ steps = 1
         let (left, sv, sw) = apply_to(&log, 0.95, 0.2, &mut carry);
         assert_eq!((left, sv), (Some(0.0), 1.0));
         assert!((sw - 0.25).abs() < 1e-6, "{sw}");
-        // Where nobody deposited in this wave the guess read what is there: no look.
+        // Where nobody deposited in this wave the guess read what is there: no look (a
+        // look would absorb the draw at s = 0.2).
         marks.clear();
+        sat[v] = 0.2;
         let mut c = 0.0;
         let left = apply(
             &walk,

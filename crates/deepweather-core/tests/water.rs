@@ -506,9 +506,10 @@ fn rain_saturates_iron_pipe_behind_plaster() {
     }
 }
 
-/// The walks guessed in parallel (2 threads) are the walks in order: in heavy rain on a
-/// small wall many guesses are applied and many read a saturation an earlier particle of the
-/// wave had changed and are walked again, and the state is the 1-thread state bit for bit.
+/// The walks guessed in parallel (2 and 3 threads) are the walks in order: in heavy rain on
+/// a small wall many guesses are applied and many come out otherwise at a saturation an
+/// earlier particle of the wave changed and are walked again, and the state is the 1-thread
+/// state bit for bit.
 #[test]
 fn guessed_walks_are_the_walks_in_order() {
     let s = scene(
@@ -520,11 +521,14 @@ fn guessed_walks_are_the_walks_in_order() {
         ],
     );
     let mut a = Simulation::new(s.clone(), 1).unwrap();
-    let mut b = Simulation::new(s, 2).unwrap();
+    let mut b = Simulation::new(s.clone(), 2).unwrap();
+    let mut c = Simulation::new(s, 3).unwrap();
     for _ in 0..20 {
         a.step();
         b.step();
-        assert_eq!(a.digest(), b.digest());
+        c.step();
+        assert_eq!(a.digest(), b.digest(), "2 threads");
+        assert_eq!(a.digest(), c.digest(), "3 threads");
     }
     assert_eq!(a.state.particles, b.state.particles);
     assert_eq!(
