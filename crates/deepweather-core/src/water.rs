@@ -205,7 +205,7 @@ pub struct MoistureState {
 /// guesses with at least one roulette (the others cannot come out otherwise).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct GuessCounters {
-    /// Guessed walks that read what the walk in order read: applied as they were.
+    /// Guessed walks whose roulettes came out as in order: applied as they were.
     pub applied: u64,
     /// Guessed walks in which a roulette came out otherwise at the saturation an earlier
     /// particle had left: walked again.
