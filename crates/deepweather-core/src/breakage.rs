@@ -99,14 +99,6 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             out
         })
         .collect();
-    let ends: Vec<u32> = break_springs(lattice, voxels, &found)
-        .into_iter()
-        .flatten()
-        .collect();
-    let n = ends.len() as u64 / 2;
-    events.springs_broken += n;
-    events.broken_this_step += n;
+    let ends = break_springs(lattice, voxels, &found, events, solver);
     cracks.add_points(&ends, &voxels.pos);
-    solver.broken_ends.extend_from_slice(&ends);
-    solver.seeds.extend_from_slice(&ends);
 }

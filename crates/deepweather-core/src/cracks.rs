@@ -407,16 +407,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             })
             .collect()
     };
-    let ends: Vec<u32> = break_springs(lattice, voxels, &found)
-        .into_iter()
-        .flatten()
-        .collect();
-    let n = ends.len() as u64 / 2;
-    events.springs_broken += n;
-    events.broken_this_step += n;
-    cs.crossing_broken += n;
-    solver.broken_ends.extend_from_slice(&ends);
-    solver.seeds.extend_from_slice(&ends);
+    let ends = break_springs(lattice, voxels, &found, events, solver);
+    cs.crossing_broken += ends.len() as u64 / 2;
 }
 
 /// Writes the cracks as polylines in ASCII PLY: one vertex per assigned crack point (patch

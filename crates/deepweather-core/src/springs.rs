@@ -32,7 +32,7 @@ use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 #[cfg(target_arch = "x86_64")]
 use crate::simd::{Avx2, Simd, Sse, MAX_LANES};
-use crate::state::State;
+use crate::state::{EventCounters, State};
 use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
 
 /// Most non-finite reports kept (the count goes on).
@@ -319,22 +319,31 @@ pub fn partner(
 }
 
 /// Breaks the intact springs of `found` (lists of voxel and direction), one by one in order:
-/// a spring met again, from either end, is already broken and skipped. Returns the two ends
-/// of each spring broken, in order (the listed voxel first).
+/// a spring met again, from either end, is already broken and skipped. Counts them in
+/// `events` (the run's and the step's) and hands their ends to the solver (its broken ends
+/// and next seeds). Returns the two ends of each spring broken, in order (the listed voxel
+/// first), flat.
 pub fn break_springs(
     lattice: &Lattice,
     voxels: &mut VoxelSet,
     found: &[Vec<(u32, u8)>],
-) -> Vec<[u32; 2]> {
+    events: &mut EventCounters,
+    solver: &mut SolverState,
+) -> Vec<u32> {
     let stride = strides(lattice);
-    let mut broken = Vec::new();
+    let mut ends = Vec::new();
     for &(v, k) in found.iter().flatten() {
         if let Some(w) = partner(lattice, voxels, &stride, v as usize, k as usize) {
             voxels.break_spring(lattice, v, k as usize);
-            broken.push([v, w as u32]);
+            ends.extend_from_slice(&[v, w as u32]);
         }
     }
-    broken
+    let n = ends.len() as u64 / 2;
+    events.springs_broken += n;
+    events.broken_this_step += n;
+    solver.broken_ends.extend_from_slice(&ends);
+    solver.seeds.extend_from_slice(&ends);
+    ends
 }
 
 /// Whether the solver moves voxel `v` (not fixed or fallen).
