@@ -564,8 +564,8 @@ struct Kernel<'a> {
     g: f32,
     tol: f32,
     step_stamp: u32,
-    /// Whether the CPU has AVX-512 VL ([`Kernel::sweep_block_wide`]).
-    wide_isa: bool,
+    /// The vector instructions the sweep is compiled for ([`Kernel::sweep_block`]).
+    isa: Isa,
 }
 
 impl Kernel<'_> {
@@ -835,11 +835,13 @@ impl Kernel<'_> {
     /// new positions go to the copy and to the voxels.
     fn sweep_block(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
         #[cfg(target_arch = "x86_64")]
-        if self.wide_isa {
-            // SAFETY: the features were detected at run time.
-            return unsafe { self.sweep_block_wide(b, keep_moved, buf) };
+        match self.isa {
+            // SAFETY: the features were detected at run time (`Isa::detect`).
+            Isa::Avx512 => return unsafe { self.sweep_block_wide(b, keep_moved, buf) },
+            Isa::Avx2 => return unsafe { self.sweep_block_avx2(b, keep_moved, buf) },
+            Isa::Sse2 => {}
         }
-        self.sweep_block_with::<false>(b, keep_moved, buf)
+        self.sweep_block_with::<false, 2>(b, keep_moved, buf)
     }
 
     /// [`Kernel::sweep_block_with`] compiled for AVX-512 (VL): the same operations in VEX/EVEX
@@ -848,12 +850,22 @@ impl Kernel<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn sweep_block_wide(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
-        self.sweep_block_with::<true>(b, keep_moved, buf)
+        self.sweep_block_with::<true, 2>(b, keep_moved, buf)
     }
 
-    /// The sweep; `WIDE`: compiled with AVX2 (only called where the CPU has it).
+    /// [`Kernel::sweep_block_with`] compiled for AVX2 without AVX-512 (as on AMD Zen 2 and
+    /// 3): eight-lane vectors ([`simd::Avx2`]) in 16 registers, so one vector of two rows at
+    /// a time (`PAIRS` = 1, which spills less than two); the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sweep_block_avx2(&self, b: usize, keep_moved: bool, buf: &mut Local) -> BlockOut {
+        self.sweep_block_with::<true, AVX2_PAIRS>(b, keep_moved, buf)
+    }
+
+    /// The sweep; `WIDE`: compiled with AVX2 (only called where the CPU has it), with the
+    /// four rows of a plane in `PAIRS` = 2 vectors at once or in two calls of one.
     #[inline(always)]
-    fn sweep_block_with<const WIDE: bool>(
+    fn sweep_block_with<const WIDE: bool, const PAIRS: usize>(
         &self,
         b: usize,
         keep_moved: bool,
@@ -926,6 +938,11 @@ impl Kernel<'_> {
                         unsafe {
                             let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
                             match (WIDE, nrows > 2) {
+                                (true, true) if PAIRS == 1 => {
+                                    let (lo, hi) = res.split_at_mut(2);
+                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[0]], par, lo);
+                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[1]], par, hi);
+                                }
                                 (true, true) => {
                                     self.relax_lanes::<Avx2, 2>(buf, pairs, par, &mut res)
                                 }
@@ -1005,6 +1022,37 @@ impl Kernel<'_> {
             }
         }
         out
+    }
+}
+
+/// Vectors of [`AVX2_PAIRS`]: see [`Kernel::sweep_block_avx2`].
+const AVX2_PAIRS: usize = 1;
+
+/// The vector instructions of the CPU the sweep is compiled for; each gives the same bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    /// Four lanes (or the portable kernel off x86-64).
+    Sse2,
+    /// Eight lanes in 16 registers.
+    Avx2,
+    /// Eight lanes in 32 registers, with the AVX-512 VL encodings.
+    Avx512,
+}
+
+impl Isa {
+    /// The widest the CPU has.
+    fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx2 = is_x86_feature_detected!("avx2");
+            if avx2 && is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") {
+                return Isa::Avx512;
+            }
+            if avx2 {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Sse2
     }
 }
 
@@ -1161,12 +1209,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
-    #[cfg(target_arch = "x86_64")]
-    let wide_isa = is_x86_feature_detected!("avx512f")
-        && is_x86_feature_detected!("avx512vl")
-        && is_x86_feature_detected!("avx2");
-    #[cfg(not(target_arch = "x86_64"))]
-    let wide_isa = false;
+    let isa = Isa::detect();
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let stiff = Stiffness::new(&pairs);
 
@@ -1247,7 +1290,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             g,
             tol,
             step_stamp,
-            wide_isa,
+            isa,
         };
         // The eight parities one after another, the blocks of each in parallel: the blocks of
         // one pass are never neighbours, and a pass sees the positions the one before wrote.
@@ -1449,13 +1492,21 @@ mod tests {
         out
     }
 
+    /// The eight-lane kernel as [`Kernel::sweep_block_avx2`] calls it: one vector at a time.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn rows_pair(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
+        let mut out = [Lanes::default(); 4];
+        let (lo, hi) = out.split_at_mut(2);
+        kern.relax_lanes::<Avx2, 1>(buf, [[b[0], b[1]]], par, lo);
+        kern.relax_lanes::<Avx2, 1>(buf, [[b[2], b[3]]], par, hi);
+        out
+    }
+
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn the_vector_kernel_gives_the_bits_of_the_scalar_one() {
-        let wide = is_x86_feature_detected!("avx512f")
-            && is_x86_feature_detected!("avx512vl")
-            && is_x86_feature_detected!("avx2");
-        let avx2 = is_x86_feature_detected!("avx2");
+        let isa = Isa::detect();
         let h = 0.01f32;
         let materials = MaterialTable::default();
         let pairs = PairTable::new(&materials, &MechanicsParams::default(), h as f64);
@@ -1484,7 +1535,7 @@ mod tests {
             g: 9.81,
             tol: 1e-9,
             step_stamp: 1,
-            wide_isa: false,
+            isa: Isa::Sse2,
         };
         let mut compared = 0;
         for seed in 0..20 {
@@ -1501,13 +1552,14 @@ mod tests {
                     let mut rows = [Lanes::default(); 4];
                     unsafe { kern.relax_lanes::<Sse, 4>(&buf, bases, par, &mut rows) };
                     let mut others = Vec::new();
-                    if wide {
+                    if isa == Isa::Avx512 {
                         // SAFETY: as above, and the features were detected.
                         others.push(unsafe { rows_wide(&kern, &buf, bases, par) });
                     }
-                    if avx2 {
+                    if isa != Isa::Sse2 {
                         // SAFETY: as above.
                         others.push(unsafe { rows_pairs(&kern, &buf, bases, par) });
+                        others.push(unsafe { rows_pair(&kern, &buf, bases, par) });
                     }
                     for w in others {
                         for r in 0..4 {
