@@ -9,7 +9,10 @@
 //! With `--from DIR`, it continues the run in the output folder DIR (`deepweather run`) from
 //! its checkpoint instead, as that run would (nothing held wet): the solver late in a real run.
 //!
-//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--unbalance] [--set KEY=VALUE ...] [--from DIR]`
+//! With `--isa sse2|avx2|avx512`, the solver's sweep uses at most that vector build (the same
+//! bits; for A/B measurements on one CPU).
+//!
+//! `cargo run --release --example mech_probe -- [PRESET] [STEPS] [--unbalance] [--set KEY=VALUE ...] [--from DIR] [--isa ISA]`
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::springs::{contact, movable, spring_force, strides};
@@ -68,8 +71,14 @@ fn main() {
     let mut o = Vec::new();
     let mut probe = false;
     let mut from: Option<std::path::PathBuf> = None;
+    let mut isa = None;
     let mut i = 3;
     while i < args.len() {
+        if args[i] == "--isa" && i + 1 < args.len() {
+            isa = Some(args[i + 1].parse().unwrap());
+            i += 2;
+            continue;
+        }
         if args[i] == "--from" && i + 1 < args.len() {
             from = Some(args[i + 1].clone().into());
             i += 2;
@@ -99,6 +108,7 @@ fn main() {
             Simulation::new(scene, 0).unwrap()
         }
     };
+    sim.state.solver.isa_limit = isa;
     for step in 0..steps {
         if from.is_none() {
             wet(&mut sim);

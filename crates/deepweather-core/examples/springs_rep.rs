@@ -4,7 +4,8 @@
 //! the fastest and the median time and the work done, which is the same every time: an A/B
 //! measure of the solver kernel that the machine's noise affects less than a full run.
 //!
-//! `cargo run --release --example springs_rep -- [PRESET] [WARMUP] [REPS]`
+//! `cargo run --release --example springs_rep -- [PRESET] [WARMUP] [REPS] [ISA]`: ISA (sse2, avx2,
+//! avx512) limits the sweep's vector build (the same bits).
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::{preset, Scene, Simulation};
@@ -19,8 +20,10 @@ fn main() {
     let name = args.get(1).cloned().unwrap_or("standard-wall".into());
     let warmup: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let reps: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(15);
+    let isa = args.get(4).map(|s| s.parse().unwrap());
     let scene = Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap();
     let mut sim = Simulation::new(scene, 0).unwrap();
+    sim.state.solver.isa_limit = isa;
     for _ in 0..warmup {
         wet(&mut sim);
         sim.step();

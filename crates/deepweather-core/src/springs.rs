@@ -177,6 +177,11 @@ pub struct SolverState {
     /// Block copies kept over the sweeps of a step.
     #[serde(skip)]
     cache: BlockCache,
+    /// The widest vector build the sweep may use (`None`: the CPU's widest, [`Isa::detect`]);
+    /// every build gives the same bits, so this only lets tests and A/B measurements run the
+    /// narrower ones on a CPU that has the wider.
+    #[serde(skip)]
+    pub isa_limit: Option<Isa>,
 }
 
 /// Most memory the kept block copies ([`BlockCache`]) take, bytes.
@@ -1028,9 +1033,10 @@ impl Kernel<'_> {
 /// Vectors of [`AVX2_PAIRS`]: see [`Kernel::sweep_block_avx2`].
 const AVX2_PAIRS: usize = 1;
 
-/// The vector instructions of the CPU the sweep is compiled for; each gives the same bits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Isa {
+/// The vector instructions the sweep is compiled for, narrowest first; each gives the same
+/// bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Isa {
     /// Four lanes (or the portable kernel off x86-64).
     Sse2,
     /// Eight lanes in 16 registers.
@@ -1039,9 +1045,21 @@ enum Isa {
     Avx512,
 }
 
+impl std::str::FromStr for Isa {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Isa, String> {
+        match s {
+            "sse2" => Ok(Isa::Sse2),
+            "avx2" => Ok(Isa::Avx2),
+            "avx512" => Ok(Isa::Avx512),
+            _ => Err(format!("unknown ISA {s:?}: sse2, avx2 or avx512")),
+        }
+    }
+}
+
 impl Isa {
     /// The widest the CPU has.
-    fn detect() -> Isa {
+    pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
             let avx2 = is_x86_feature_detected!("avx2");
@@ -1209,7 +1227,9 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
-    let isa = Isa::detect();
+    let isa = solver
+        .isa_limit
+        .map_or(Isa::detect(), |l| l.min(Isa::detect()));
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let stiff = Stiffness::new(&pairs);
 

@@ -5,8 +5,11 @@
 //! relaxation, breakage, cracks and falls happen within the few steps compared wherever the
 //! preset has iron or cavities; rain keeps the water stage busy in all of them.
 //! `tests/test_determinism.py` checks the same across separate `deepweather run` processes.
+//! The solver's narrower vector builds (SSE2, AVX2 without AVX-512) give the same digests as
+//! the one the CPU runs by default.
 
 use deepweather_core::material::MaterialId;
+use deepweather_core::springs::Isa;
 use deepweather_core::{Scene, Simulation, PRESETS};
 
 /// Voxels to coarsen each preset to (as close as its inserts allow).
@@ -50,8 +53,9 @@ fn wet_iron(s: &mut Simulation) {
 fn every_preset_same_digest_every_step_on_one_and_two_threads() {
     for (name, text) in PRESETS {
         let scene = small(text);
-        let run = |threads| {
+        let run = |threads, isa| {
             let mut s = Simulation::new(scene.clone(), threads).expect("sim");
+            s.state.solver.isa_limit = isa;
             let mut digests = vec![s.digest()];
             for _ in 0..STEPS {
                 wet_iron(&mut s);
@@ -60,9 +64,17 @@ fn every_preset_same_digest_every_step_on_one_and_two_threads() {
             }
             (digests, s)
         };
-        let (d1, s1) = run(1);
-        let (d2, s2) = run(2);
+        let (d1, s1) = run(1, None);
+        let (d2, s2) = run(2, None);
         assert_eq!(d1, d2, "{name}: digests per step on 1 and 2 threads");
+        // Each narrower vector build of the solver's sweep than the CPU's widest gives the
+        // same bits.
+        for isa in [Isa::Sse2, Isa::Avx2] {
+            if isa < Isa::detect() {
+                let (d, _) = run(2, Some(isa));
+                assert_eq!(d, d1, "{name}: digests per step with the {isa:?} sweep");
+            }
+        }
         assert!(
             d1.windows(2).all(|w| w[0] != w[1]),
             "{name}: the state changes every step"
