@@ -130,8 +130,10 @@ def test_cli_bench_json_with_peers_and_bandwidth():
     )
     out = json.loads(r.stdout)
     for k in ("steps_per_s", "median_step_ms", "p99_step_ms", "stage_ms", "particles_per_s", "spring_updates_per_s",
-              "generate_s", "peak_rss_mb", "bytes_per_voxel", "voxels", "springs", "peers", "stage_floor_ms", "bandwidth"):
+              "generate_s", "peak_rss_mb", "bytes_per_voxel", "voxels", "springs", "peers", "stage_floor_ms", "bandwidth",
+              "machine"):
         assert k in out, k
+    assert out["machine"]["solver_isa"] in ("sse2", "avx2", "avx512") and out["machine"]["cpu"]
     assert len(out["stage_ms"]) == 9
     assert {p["stage"] for p in out["peers"]} >= {"marching cubes", "continuum moisture step"}
     assert all(p["agree"] for p in out["peers"]), out["peers"]

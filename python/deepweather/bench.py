@@ -28,6 +28,24 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def machine() -> dict:
+    """What the numbers were measured on: the CPU's model name (``/proc/cpuinfo``, where there
+    is one) and the vector build of the solver's sweep it runs (each build gives the same
+    bits, but not the same speed: compare timings only between the same machine and build)."""
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {"cpu": cpu, "solver_isa": _core.solver_isa()}
+
+
 def prepare(sim: Simulation) -> None:
     """Keeps the iron, its rust and the space inside pipes saturated, so rust keeps growing
     and the mechanics have work to do (called before each step, outside the timing)."""
@@ -138,5 +156,6 @@ def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: in
         "bytes_per_voxel": sim.bytes_per_voxel,
         "final": {k: stats[k] for k in ("springs_broken", "cracks", "fallen_voxels", "created_voxels") if k in stats},
         "digest": sim.digest(),
+        "machine": machine(),
     }
     return r

@@ -256,6 +256,7 @@ def bench(
     t.add_row("generation", f"{r['generate_s']:.2f} s", "")
     t.add_row("peak memory", f"{r['peak_rss_mb']:.0f} MB", "")
     t.add_row("bytes/voxel", f"{r['bytes_per_voxel']:.1f}", "")
+    t.add_row("machine (solver build)", f"{r['machine']['cpu']} ({r['machine']['solver_isa']})", "")
     if bw:
         t.add_row("bandwidth (triad / copy)", f"{bw['triad_gb_s']:.1f} / {bw['copy_gb_s']:.1f} GB/s", "")
     out_console.print(t)

@@ -1045,15 +1045,27 @@ pub enum Isa {
     Avx512,
 }
 
+impl Isa {
+    /// Every build, narrowest first.
+    pub const ALL: [Isa; 3] = [Isa::Sse2, Isa::Avx2, Isa::Avx512];
+
+    /// The build's name: `sse2`, `avx2` or `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Sse2 => "sse2",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
+        }
+    }
+}
+
 impl std::str::FromStr for Isa {
     type Err = String;
     fn from_str(s: &str) -> Result<Isa, String> {
-        match s {
-            "sse2" => Ok(Isa::Sse2),
-            "avx2" => Ok(Isa::Avx2),
-            "avx512" => Ok(Isa::Avx512),
-            _ => Err(format!("unknown ISA {s:?}: sse2, avx2 or avx512")),
-        }
+        Isa::ALL
+            .into_iter()
+            .find(|i| i.name() == s)
+            .ok_or_else(|| format!("unknown ISA {s:?}: sse2, avx2 or avx512"))
     }
 }
 
