@@ -133,7 +133,7 @@ def test_cli_bench_json_with_peers_and_bandwidth():
               "generate_s", "peak_rss_mb", "bytes_per_voxel", "voxels", "springs", "peers", "stage_floor_ms", "bandwidth",
               "machine"):
         assert k in out, k
-    assert out["machine"]["solver_isa"] in ("sse2", "avx2", "avx512") and out["machine"]["cpu"]
+    assert out["machine"]["solver_isa"] in ("scalar", "sse2", "avx2", "avx512") and out["machine"]["cpu"]
     assert len(out["stage_ms"]) == 9
     assert {p["stage"] for p in out["peers"]} >= {"marching cubes", "continuum moisture step"}
     assert all(p["agree"] for p in out["peers"]), out["peers"]

@@ -570,6 +570,7 @@ struct Kernel<'a> {
     tol: f32,
     step_stamp: u32,
     /// The vector instructions the sweep is compiled for ([`Kernel::sweep_block`]).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     isa: Isa,
 }
 
@@ -1030,7 +1031,8 @@ impl Kernel<'_> {
     }
 }
 
-/// Vectors of [`AVX2_PAIRS`]: see [`Kernel::sweep_block_avx2`].
+/// Eight-lane vectors the AVX2-only sweep updates at once: see [`Kernel::sweep_block_avx2`].
+#[cfg(target_arch = "x86_64")]
 const AVX2_PAIRS: usize = 1;
 
 /// The vector instructions the sweep is compiled for, narrowest first; each gives the same
@@ -1506,7 +1508,8 @@ mod tests {
         buf
     }
 
-    /// The SSE2 kernel as [`Kernel::sweep_block_wide`] compiles it.
+    /// The four-lane SSE2 kernel compiled with the features of [`Kernel::sweep_block_wide`]
+    /// (VEX/EVEX encodings of the same operations).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4], par: usize) -> [Lanes; 4] {

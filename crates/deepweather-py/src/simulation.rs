@@ -593,11 +593,15 @@ pub fn material_looks() -> Vec<(&'static str, [f32; 3], f32, f32)> {
         .collect()
 }
 
-/// The vector build of the solver's sweep this CPU runs (`sse2`, `avx2` or `avx512`; each gives
-/// the same bits).
+/// The vector build of the solver's sweep this CPU runs (`sse2`, `avx2` or `avx512`; `scalar`,
+/// the portable kernel, off x86-64; each gives the same bits).
 #[pyfunction]
 pub fn solver_isa() -> &'static str {
-    deepweather_core::springs::Isa::detect().name()
+    if cfg!(target_arch = "x86_64") {
+        deepweather_core::springs::Isa::detect().name()
+    } else {
+        "scalar"
+    }
 }
 
 /// The 18 lattice neighbour offsets (dx, dy, dz) in spring-bit order (`spring_masks` bit k).
