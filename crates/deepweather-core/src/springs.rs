@@ -600,6 +600,8 @@ impl Kernel<'_> {
     fn fill(&self, b: usize, buf: &mut Local) {
         let l = self.lattice;
         buf.rigid.clear();
+        buf.movable = [0; BLOCK];
+        buf.rigid_cells = [0; BLOCK];
         let (bx, by, bz) = self.blocks.coords(b);
         let o = [bx * BLOCK, by * BLOCK, bz * BLOCK];
         let n = [l.nx, l.ny, l.nk()];
@@ -638,6 +640,17 @@ impl Kernel<'_> {
                     buf.wy[li] = -self.mass[self.material[v] as usize] * self.g;
                     if kv & KEY_RIGID != 0 {
                         buf.rigid.push(li as u16);
+                    }
+                    let inner = (1..=BLOCK).contains(&lx)
+                        && (1..=BLOCK).contains(&ly)
+                        && (1..=BLOCK).contains(&lz);
+                    if inner && kv & (KEY_GONE | KEY_STILL) == 0 {
+                        let bit = 1u64 << (lx - 1 + BLOCK * (ly - 1));
+                        if kv & KEY_RIGID == 0 {
+                            buf.movable[lz - 1] |= bit;
+                        } else {
+                            buf.rigid_cells[lz - 1] |= bit;
+                        }
                     }
                 }
             }
@@ -904,21 +917,15 @@ impl Kernel<'_> {
                 let mut nrows = 0;
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
                     let base = local_index(1 + cx, iy - y0 + 1, kz - z0 + 1);
-                    let mut movable = 0u32;
-                    let row_cells = cells[kz - z0] >> (BLOCK * (iy - y0));
-                    for lane in 0..lanes_in_row {
-                        if row_cells >> (cx + 2 * lane) & 1 == 0 {
-                            continue;
-                        }
-                        let li = base + lane;
-                        let kv = buf.key[li];
-                        if kv & (KEY_GONE | KEY_STILL | KEY_RIGID) != 0 {
-                            if kv & (KEY_GONE | KEY_STILL) == 0 {
-                                out.rigid.push(buf.id[li]);
-                            }
-                            continue;
-                        }
-                        movable |= 1 << lane;
+                    let shift = BLOCK * (iy - y0) + cx;
+                    let row_cells = cells[kz - z0] >> shift;
+                    let lanes = (1u32 << lanes_in_row) - 1;
+                    let movable = colour_lanes(row_cells & buf.movable[kz - z0] >> shift) & lanes;
+                    let rigid = colour_lanes(row_cells & buf.rigid_cells[kz - z0] >> shift) & lanes;
+                    let mut r = rigid;
+                    while r != 0 {
+                        out.rigid.push(buf.id[base + r.trailing_zeros() as usize]);
+                        r &= r - 1;
                     }
                     if movable != 0 {
                         rows[nrows] = (iy, base, movable);
@@ -979,10 +986,10 @@ impl Kernel<'_> {
                     }
                 }
                 for (r, &(iy, base, movable)) in rows[..nrows].iter().enumerate() {
-                    for lane in 0..4 {
-                        if movable & (1 << lane) == 0 {
-                            continue;
-                        }
+                    let mut lanes = movable;
+                    while lanes != 0 {
+                        let lane = lanes.trailing_zeros() as usize;
+                        lanes &= lanes - 1;
                         let li = base + lane;
                         let ix = x0 + cx + 2 * lane;
                         let v = buf.id[li] as usize;
@@ -1088,6 +1095,14 @@ impl Isa {
     }
 }
 
+/// Bits 0, 2, 4 and 6 of `bits` as bits 0–3: the cells of one x parity of a block row.
+#[inline(always)]
+fn colour_lanes(bits: u64) -> u32 {
+    let x = bits & 0x55;
+    let x = (x | x >> 1) & 0x33;
+    ((x | x >> 2) & 0x0F) as u32
+}
+
 /// Results of a row of four cells: new positions (x, y, z lanes), update lengths, forces
 /// evaluated.
 #[derive(Clone, Copy, Default)]
@@ -1163,6 +1178,11 @@ struct Local {
     id: Vec<u32>,
     /// Inner cells holding voxels of rigid bricks (moved by the bricks between sweeps).
     rigid: Vec<u16>,
+    /// The block's cells (word lz, bit lx + 8·ly, as [`CellMask`]) whose voxel the sweep
+    /// moves: present, not held still, not carried by a rigid brick.
+    movable: CellMask,
+    /// The block's cells whose voxel a rigid brick carries (and is present, not held still).
+    rigid_cells: CellMask,
 }
 
 /// The local indices of the halo of a [`Local`] buffer.
@@ -1202,6 +1222,8 @@ impl Local {
             springs: vec![0; n],
             id: vec![0; n],
             rigid: Vec::new(),
+            movable: [0; BLOCK],
+            rigid_cells: [0; BLOCK],
         }
     }
 }
