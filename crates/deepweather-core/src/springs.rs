@@ -1066,19 +1066,7 @@ impl Isa {
             Isa::Avx512 => "avx512",
         }
     }
-}
 
-impl std::str::FromStr for Isa {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Isa, String> {
-        Isa::ALL
-            .into_iter()
-            .find(|i| i.name() == s)
-            .ok_or_else(|| format!("unknown ISA {s:?}: sse2, avx2 or avx512"))
-    }
-}
-
-impl Isa {
     /// The widest the CPU has.
     pub fn detect() -> Isa {
         #[cfg(target_arch = "x86_64")]
@@ -1092,6 +1080,16 @@ impl Isa {
             }
         }
         Isa::Sse2
+    }
+}
+
+impl std::str::FromStr for Isa {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Isa, String> {
+        Isa::ALL
+            .into_iter()
+            .find(|i| i.name() == s)
+            .ok_or_else(|| format!("unknown ISA {s:?}: sse2, avx2 or avx512"))
     }
 }
 
@@ -1263,9 +1261,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
-    let isa = solver
-        .isa_limit
-        .map_or(Isa::detect(), |l| l.min(Isa::detect()));
+    let widest = Isa::detect();
+    let isa = solver.isa_limit.map_or(widest, |l| l.min(widest));
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let stiff = Stiffness::new(&pairs);
 

@@ -545,6 +545,12 @@ impl Walk<'_> {
     fn absorbs(&self, v: usize, s: f32, rng: &mut Rng) -> bool {
         self.absorbs_at(v, s, rng.uniform())
     }
+
+    /// [`deposit`] into `sat`, the saturation of voxel `v`, at `v`'s capacity.
+    #[inline]
+    fn deposit_at(&self, v: usize, sat: &mut f32, water: f64, carry: &mut f64) -> f64 {
+        deposit(sat, self.cap_l[self.material[v] as usize], water, carry)
+    }
 }
 
 /// Deposits `water` (plus the rounding carry) into voxel saturation `sat` of capacity
@@ -1241,8 +1247,7 @@ impl Soil for Direct<'_> {
         if !walk.absorbs(v, self.sat[v], rng) {
             return false;
         }
-        let cap = walk.cap_l[walk.material[v] as usize];
-        *water = deposit(&mut self.sat[v], cap, *water, self.carry);
+        *water = walk.deposit_at(v, &mut self.sat[v], *water, self.carry);
         self.marks.set(v);
         *water <= 0.0
     }
@@ -1318,8 +1323,7 @@ impl Soil for Guess<'_> {
         let mut done = false;
         if absorbed {
             let mut s = read;
-            let cap = walk.cap_l[walk.material[v] as usize];
-            *water = deposit(&mut s, cap, *water, &mut self.carry);
+            *water = walk.deposit_at(v, &mut s, *water, &mut self.carry);
             self.own.push((v as u32, s));
             done = *water <= 0.0;
         }
@@ -1359,8 +1363,7 @@ fn apply(
         let mut ok = !marks.has(v) || walk.absorbs_at(v, sat[v], r.u) == r.absorbed;
         if ok && r.absorbed {
             undo.push((r.v, sat[v]));
-            let cap = walk.cap_l[walk.material[v] as usize];
-            water = deposit(&mut sat[v], cap, water, carry);
+            water = walk.deposit_at(v, &mut sat[v], water, carry);
             marks.set(v);
             ok = (water <= 0.0) == r.done;
         }
