@@ -35,7 +35,9 @@ fn main() {
     let base = sim.state.clone();
     let mut times = Vec::new();
     for _ in 0..reps {
-        sim.state = base.clone();
+        let mut next = base.clone();
+        next.solver.reuse_buffers(&mut sim.state.solver);
+        sim.state = next;
         times.push(sim.run_stage(3).as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);

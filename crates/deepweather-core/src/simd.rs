@@ -32,6 +32,10 @@ pub trait Simd: Copy {
     /// Lanes `i..i + 4` of `p` for every row index `i` of `at`.
     unsafe fn load(p: *const f32, at: Self::At) -> Self;
     unsafe fn load_int(p: *const u32, at: Self::At) -> Self::Int;
+    /// The lanes to `i..i + 4` of `p` for every row index `i` of `at` ([`Simd::load`]'s
+    /// inverse).
+    unsafe fn store(self, p: *mut f32, at: Self::At);
+    unsafe fn store_int(v: Self::Int, p: *mut u32, at: Self::At);
     /// [`Simd::LANES`] lanes from `p`, in order.
     unsafe fn load_all(p: *const f32) -> Self;
     unsafe fn store_all(self, p: *mut f32);
@@ -51,6 +55,9 @@ pub trait Simd: Copy {
     unsafe fn gt(self, b: Self) -> Self::Mask;
     unsafe fn and_int(a: Self::Int, b: Self::Int) -> Self::Int;
     unsafe fn xor_int(a: Self::Int, b: Self::Int) -> Self::Int;
+    unsafe fn or_int(a: Self::Int, b: Self::Int) -> Self::Int;
+    /// `b` in the set lanes of `m`, 0 elsewhere.
+    unsafe fn select_int(m: Self::Mask, b: Self::Int) -> Self::Int;
     unsafe fn eq_int(a: Self::Int, b: Self::Int) -> Self::Mask;
     unsafe fn and(a: Self::Mask, b: Self::Mask) -> Self::Mask;
     unsafe fn or(a: Self::Mask, b: Self::Mask) -> Self::Mask;
@@ -92,6 +99,14 @@ impl Simd for Sse {
     #[inline(always)]
     unsafe fn load_int(p: *const u32, at: usize) -> __m128i {
         _mm_loadu_si128(p.add(at) as *const __m128i)
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, at: usize) {
+        _mm_storeu_ps(p.add(at), self.0)
+    }
+    #[inline(always)]
+    unsafe fn store_int(v: __m128i, p: *mut u32, at: usize) {
+        _mm_storeu_si128(p.add(at) as *mut __m128i, v)
     }
     #[inline(always)]
     unsafe fn load_all(p: *const f32) -> Sse {
@@ -162,6 +177,14 @@ impl Simd for Sse {
         _mm_xor_si128(a, b)
     }
     #[inline(always)]
+    unsafe fn or_int(a: __m128i, b: __m128i) -> __m128i {
+        _mm_or_si128(a, b)
+    }
+    #[inline(always)]
+    unsafe fn select_int(m: __m128, b: __m128i) -> __m128i {
+        _mm_and_si128(_mm_castps_si128(m), b)
+    }
+    #[inline(always)]
     unsafe fn eq_int(a: __m128i, b: __m128i) -> __m128 {
         _mm_castsi128_ps(_mm_cmpeq_epi32(a, b))
     }
@@ -213,6 +236,14 @@ impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn load_int(p: *const u32, at: [usize; 2]) -> __m256i {
         _mm256_castps_si256(Self::load(p as *const f32, at).0)
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32, [i, j]: [usize; 2]) {
+        _mm256_storeu2_m128(p.add(j), p.add(i), self.0)
+    }
+    #[inline(always)]
+    unsafe fn store_int(v: __m256i, p: *mut u32, at: [usize; 2]) {
+        Avx2(_mm256_castsi256_ps(v)).store(p as *mut f32, at)
     }
     #[inline(always)]
     unsafe fn load_all(p: *const f32) -> Avx2 {
@@ -286,6 +317,14 @@ impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn xor_int(a: __m256i, b: __m256i) -> __m256i {
         _mm256_xor_si256(a, b)
+    }
+    #[inline(always)]
+    unsafe fn or_int(a: __m256i, b: __m256i) -> __m256i {
+        _mm256_or_si256(a, b)
+    }
+    #[inline(always)]
+    unsafe fn select_int(m: __m256, b: __m256i) -> __m256i {
+        _mm256_and_si256(_mm256_castps_si256(m), b)
     }
     #[inline(always)]
     unsafe fn eq_int(a: __m256i, b: __m256i) -> __m256 {

@@ -229,11 +229,11 @@ impl BlockCache {
         if s != u32::MAX {
             return Some((s as usize, false));
         }
-        if !keep || self.used >= CACHE_BYTES / Local::BYTES {
+        if !keep || self.used >= CACHE_BYTES / Local::KEPT_BYTES {
             return None;
         }
         if self.used == self.pool.len() {
-            self.pool.push(Local::new());
+            self.pool.push(Local::kept());
         }
         self.slot[b] = self.used as u32;
         self.used += 1;
@@ -242,6 +242,13 @@ impl BlockCache {
 }
 
 impl SolverState {
+    /// Takes over the kept block copies' buffers of `from` (a state this one replaces), as a
+    /// run keeps them from step to step: for measurements that restore a state and run a
+    /// stage again ([`Clone`] leaves them behind).
+    pub fn reuse_buffers(&mut self, from: &mut SolverState) {
+        self.cache = std::mem::take(&mut from.cache);
+    }
+
     /// Grows the per-voxel arrays to `n` voxels.
     pub fn sync(&mut self, voxels: &VoxelSet) {
         let n = voxels.len();
@@ -602,6 +609,11 @@ impl Kernel<'_> {
         buf.rigid.clear();
         buf.movable = [0; BLOCK];
         buf.rigid_cells = [0; BLOCK];
+        buf.stamped = [0; BLOCK];
+        if let Some(pre) = buf.pre.as_deref_mut() {
+            pre.ready = 0;
+            pre.pure = 0;
+        }
         let (bx, by, bz) = self.blocks.coords(b);
         let o = [bx * BLOCK, by * BLOCK, bz * BLOCK];
         let n = [l.nx, l.ny, l.nk()];
@@ -735,13 +747,15 @@ impl Kernel<'_> {
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     #[allow(clippy::needless_range_loop)]
-    unsafe fn relax_lanes<V: Simd, const N: usize>(
+    unsafe fn relax_lanes<V: Simd, const N: usize, const MODE: u8>(
         &self,
         buf: &Local,
         at: [V::At; N],
+        pat: [V::At; N],
+        pre: Option<&mut Pre>,
         par: usize,
         out: &mut [Lanes],
-    ) {
+    ) -> bool {
         let (px, py, pz, rs) = (
             buf.px.as_ptr(),
             buf.py.as_ptr(),
@@ -765,16 +779,44 @@ impl Kernel<'_> {
         let mut f2 = [zero; N];
         let mut ksum = [zero; N];
         let mut evals = [zero_int; N];
+        // Bit k per direction k: the lanes' neighbours present, their springs intact, the
+        // neighbours across an interface ([`Pre`]).
+        let mut vb = [zero_int; N];
+        let mut ib = [zero_int; N];
+        let mut fb = [zero_int; N];
+        let (pv, pi, pf) = match pre {
+            Some(p) if MODE != COMPUTE => (
+                p.valid.as_mut_ptr(),
+                p.intact.as_mut_ptr(),
+                p.iface.as_mut_ptr(),
+            ),
+            _ => (
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+                std::ptr::null_mut(),
+            ),
+        };
+        let loaded = MODE == LOAD || MODE == PURE;
         for r in 0..N {
             let i = at[r];
             x0[r] = V::load(px, i);
             x1[r] = V::load(py, i);
             x2[r] = V::load(pz, i);
-            rv[r] = V::load(rs, i);
-            kv[r] = V::load_int(kp, i);
-            sv[r] = V::load_int(sp, i);
-            kself[r] = V::load(ks, i);
             f1[r] = V::load(buf.wy.as_ptr(), i);
+            rv[r] = V::load(rs, i);
+            kself[r] = V::load(ks, i);
+            if loaded {
+                vb[r] = V::load_int(pv, pat[r]);
+                ib[r] = V::load_int(pi, pat[r]);
+            } else {
+                sv[r] = V::load_int(sp, i);
+            }
+            if MODE != PURE {
+                kv[r] = V::load_int(kp, i);
+            }
+            if MODE == LOAD {
+                fb[r] = V::load_int(pf, pat[r]);
+            }
         }
         for k in 0..NEIGHBOURS {
             let bv = V::splat_int(1 << k);
@@ -783,35 +825,41 @@ impl Kernel<'_> {
             let off = LOCAL_STRIDE[par][k];
             for r in 0..N {
                 let j = V::shift(at[r], off);
-                let kw = V::load_int(kp, j);
-                let valid = V::eq_int(V::and_int(kw, gone), zero_int);
-                let sw = V::load_int(sp, j);
-                let intact = V::and(
-                    V::eq_int(V::and_int(sv[r], bv), bv),
-                    V::eq_int(V::and_int(sw, bw), bw),
-                );
-                let rest = hr.mul(rv[r].add(V::load(rs, j)));
+                let (valid, intact);
                 // Stiffness: within one material and piece, k_same of the material, damaged
                 // when either end is (the smaller of the ends' k_same, as the damage factor
-                // is ≤ 1); the interface table otherwise.
-                let same = V::eq_int(V::and_int(V::xor_int(kv[r], kw), same_bits), zero_int);
+                // is ≤ 1); the interface table otherwise (lanes `im`).
                 let mut kk = kself[r].min(V::load(ks, j));
-                let im = V::bits(V::and_not(same, valid));
-                if im != 0 {
-                    let mut ka = [0u32; MAX_LANES];
-                    let mut kb = [0u32; MAX_LANES];
-                    let mut kl = [0.0f32; MAX_LANES];
-                    V::store_all_int(kv[r], ka.as_mut_ptr());
-                    V::store_all_int(kw, kb.as_mut_ptr());
-                    kk.store_all(kl.as_mut_ptr());
-                    for l in 0..V::LANES {
-                        if im & (1 << l) != 0 {
-                            kl[l] =
-                                self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
-                        }
+                let im;
+                if loaded {
+                    valid = V::eq_int(V::and_int(vb[r], bv), bv);
+                    intact = V::eq_int(V::and_int(ib[r], bv), bv);
+                    im = if MODE == LOAD {
+                        V::bits(V::eq_int(V::and_int(fb[r], bv), bv))
+                    } else {
+                        0
+                    };
+                } else {
+                    let kw = V::load_int(kp, j);
+                    valid = V::eq_int(V::and_int(kw, gone), zero_int);
+                    let sw = V::load_int(sp, j);
+                    intact = V::and(
+                        V::eq_int(V::and_int(sv[r], bv), bv),
+                        V::eq_int(V::and_int(sw, bw), bw),
+                    );
+                    let same = V::eq_int(V::and_int(V::xor_int(kv[r], kw), same_bits), zero_int);
+                    let across = V::and_not(same, valid);
+                    im = V::bits(across);
+                    if MODE == STORE {
+                        vb[r] = V::or_int(vb[r], V::select_int(valid, bv));
+                        ib[r] = V::or_int(ib[r], V::select_int(intact, bv));
+                        fb[r] = V::or_int(fb[r], V::select_int(across, bv));
                     }
-                    kk = V::load_all(kl.as_ptr());
                 }
+                if im != 0 {
+                    kk = self.interface_stiffness(kv[r], V::load_int(kp, j), kk, im);
+                }
+                let rest = hr.mul(rv[r].add(V::load(rs, j)));
                 let d0 = V::load(px, j).sub(x0[r]);
                 let d1 = V::load(py, j).sub(x1[r]);
                 let d2 = V::load(pz, j).sub(x2[r]);
@@ -823,6 +871,20 @@ impl Kernel<'_> {
                 f1[r] = f1[r].add(sc.mul(d1));
                 f2[r] = f2[r].add(sc.mul(d2));
                 ksum[r] = ksum[r].add(kk.only(carries));
+            }
+        }
+        let mut across = false;
+        if MODE == STORE {
+            let fixed = V::splat_int(KEY_GONE | KEY_STILL | KEY_RIGID);
+            for r in 0..N {
+                V::store_int(vb[r], pv, pat[r]);
+                V::store_int(ib[r], pi, pat[r]);
+                V::store_int(fb[r], pf, pat[r]);
+                // Lanes the sweep does not move (gone, held still, carried by a brick) keep
+                // no result, so their interfaces do not count.
+                let moved = V::eq_int(V::and_int(kv[r], fixed), zero_int);
+                let inside = V::eq_int(fb[r], zero_int);
+                across |= V::bits(V::and_not(inside, moved)) != 0;
             }
         }
         for r in 0..N {
@@ -846,6 +908,26 @@ impl Kernel<'_> {
                 V::store_row_int(evals[r], q, o.evals.as_mut_ptr());
             }
         }
+        across
+    }
+
+    /// `kk` with the lanes `im` (bits) set to the interface table's constant between keys
+    /// `kv` and `kw`.
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn interface_stiffness<V: Simd>(&self, kv: V::Int, kw: V::Int, kk: V, im: u32) -> V {
+        let mut ka = [0u32; MAX_LANES];
+        let mut kb = [0u32; MAX_LANES];
+        let mut kl = [0.0f32; MAX_LANES];
+        V::store_all_int(kv, ka.as_mut_ptr());
+        V::store_all_int(kw, kb.as_mut_ptr());
+        kk.store_all(kl.as_mut_ptr());
+        for l in 0..V::LANES {
+            if im & (1 << l) != 0 {
+                kl[l] = self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
+            }
+        }
+        V::load_all(kl.as_ptr())
     }
 
     /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
@@ -901,6 +983,8 @@ impl Kernel<'_> {
         let simd = cfg!(target_arch = "x86_64") && !self.wide_pieces;
         let cells = self.blocks.cells(b);
         let mut out = BlockOut::default();
+        #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
+        let mut pre = buf.pre.take();
         const ROWS: usize = BLOCK / 2;
         // The kernels' results for the rows of a plane; only the lanes of cells being moved
         // are read, and those are written for every plane.
@@ -913,7 +997,7 @@ impl Kernel<'_> {
             for kz in (z0 + ((colour >> 2) & 1)..z1).step_by(2) {
                 // The rows of this colour in this plane, their first cell (local index) and
                 // which of their four cells the solver moves.
-                let mut rows = [(0usize, 0usize, 0u32); ROWS];
+                let mut rows = [(0usize, 0usize, 0u32, 0usize); ROWS];
                 let mut nrows = 0;
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
                     let base = local_index(1 + cx, iy - y0 + 1, kz - z0 + 1);
@@ -928,7 +1012,7 @@ impl Kernel<'_> {
                         r &= r - 1;
                     }
                     if movable != 0 {
-                        rows[nrows] = (iy, base, movable);
+                        rows[nrows] = (iy, base, movable, row_slot(cx, iy - y0, kz - z0));
                         nrows += 1;
                     }
                 }
@@ -944,35 +1028,70 @@ impl Kernel<'_> {
                     {
                         // Rows past `nrows` repeat the first; their results are dropped.
                         let mut bases = [rows[0].1; ROWS];
+                        let mut slots = [rows[0].3; ROWS];
                         for (r, row) in rows[..nrows].iter().enumerate() {
                             bases[r] = row.1;
+                            slots[r] = row.3;
                         }
-                        // SAFETY: every base and its neighbours lie in the padded buffer.
+                        let bits = slots.map(|s| 1u128 << (s / 4));
+                        // SAFETY: every base and its neighbours lie in the padded buffer,
+                        // every slot in the row slots.
                         unsafe {
                             let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
+                            let spairs = [[slots[0], slots[1]], [slots[2], slots[3]]];
+                            let (lo_bits, hi_bits) = (bits[0] | bits[1], bits[2] | bits[3]);
+                            let pre = &mut pre;
                             match (WIDE, nrows > 2) {
                                 (true, true) if PAIRS == 1 => {
                                     let (lo, hi) = res.split_at_mut(2);
-                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[0]], par, lo);
-                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[1]], par, hi);
+                                    self.relax_rows::<Avx2, 1>(
+                                        buf,
+                                        pre,
+                                        ([pairs[0]], [spairs[0]], lo_bits),
+                                        par,
+                                        lo,
+                                    );
+                                    self.relax_rows::<Avx2, 1>(
+                                        buf,
+                                        pre,
+                                        ([pairs[1]], [spairs[1]], hi_bits),
+                                        par,
+                                        hi,
+                                    );
                                 }
-                                (true, true) => {
-                                    self.relax_lanes::<Avx2, 2>(buf, pairs, par, &mut res)
-                                }
-                                (true, false) => {
-                                    self.relax_lanes::<Avx2, 1>(buf, [pairs[0]], par, &mut res)
-                                }
-                                (false, true) => {
-                                    self.relax_lanes::<Sse, 4>(buf, bases, par, &mut res)
-                                }
-                                (false, false) => {
-                                    self.relax_lanes::<Sse, 2>(buf, pairs[0], par, &mut res)
-                                }
+                                (true, true) => self.relax_rows::<Avx2, 2>(
+                                    buf,
+                                    pre,
+                                    (pairs, spairs, lo_bits | hi_bits),
+                                    par,
+                                    &mut res,
+                                ),
+                                (true, false) => self.relax_rows::<Avx2, 1>(
+                                    buf,
+                                    pre,
+                                    ([pairs[0]], [spairs[0]], lo_bits),
+                                    par,
+                                    &mut res,
+                                ),
+                                (false, true) => self.relax_rows::<Sse, 4>(
+                                    buf,
+                                    pre,
+                                    (bases, slots, lo_bits | hi_bits),
+                                    par,
+                                    &mut res,
+                                ),
+                                (false, false) => self.relax_rows::<Sse, 2>(
+                                    buf,
+                                    pre,
+                                    (pairs[0], spairs[0], lo_bits),
+                                    par,
+                                    &mut res,
+                                ),
                             }
                         }
                     }
                 } else {
-                    for (r, &(_, base, movable)) in rows[..nrows].iter().enumerate() {
+                    for (r, &(_, base, movable, _)) in rows[..nrows].iter().enumerate() {
                         for lane in 0..4 {
                             if movable & (1 << lane) != 0 {
                                 let (p, n, e) = self.relax(buf, base + lane, par);
@@ -985,7 +1104,7 @@ impl Kernel<'_> {
                         }
                     }
                 }
-                for (r, &(iy, base, movable)) in rows[..nrows].iter().enumerate() {
+                for (r, &(iy, base, movable, _)) in rows[..nrows].iter().enumerate() {
                     let mut lanes = movable;
                     while lanes != 0 {
                         let lane = lanes.trailing_zeros() as usize;
@@ -1013,19 +1132,24 @@ impl Kernel<'_> {
                         buf.px[li] = p[0];
                         buf.py[li] = p[1];
                         buf.pz[li] = p[2];
+                        let bit = 1 << (ix - x0 + BLOCK * (iy - y0));
+                        let stamped = &mut buf.stamped[kz - z0];
                         // SAFETY: voxel v is in block b: only this worker touches its
                         // position and stamp in this pass (see [`Shared`]).
                         unsafe {
-                            let t = self.touch.0.add(v);
-                            if *t != self.step_stamp {
-                                *t = self.step_stamp;
-                                *self.start.0.add(v) = old;
-                                out.touched.push(v as u32);
+                            if *stamped & bit == 0 {
+                                *stamped |= bit;
+                                let t = self.touch.0.add(v);
+                                if *t != self.step_stamp {
+                                    *t = self.step_stamp;
+                                    *self.start.0.add(v) = old;
+                                    out.touched.push(v as u32);
+                                }
                             }
                             *self.pos.0.add(v) = p;
                         }
                         if n > self.tol {
-                            out.moved[kz - z0] |= 1 << (ix - x0 + BLOCK * (iy - y0));
+                            out.moved[kz - z0] |= bit;
                             if keep_moved {
                                 out.moved_ids.push(v as u32);
                             }
@@ -1034,7 +1158,43 @@ impl Kernel<'_> {
                 }
             }
         }
+        buf.pre = pre;
         out
+    }
+
+    /// [`Kernel::relax_lanes`] of the rows `at` (their row slots and the slots' bits in
+    /// `rows`): with the constants of [`Pre`] loaded where `pre` has them for every row,
+    /// worked out and stored where it lacks some, worked out alone without a `pre`.
+    ///
+    /// # Safety
+    /// As [`Kernel::relax_lanes`].
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn relax_rows<V: Simd, const N: usize>(
+        &self,
+        buf: &Local,
+        pre: &mut Option<Box<Pre>>,
+        (at, pat, bits): ([V::At; N], [V::At; N], u128),
+        par: usize,
+        out: &mut [Lanes],
+    ) {
+        match pre.as_deref_mut() {
+            None => {
+                self.relax_lanes::<V, N, COMPUTE>(buf, at, pat, None, par, out);
+            }
+            Some(p) if p.pure & bits == bits => {
+                self.relax_lanes::<V, N, PURE>(buf, at, pat, Some(p), par, out);
+            }
+            Some(p) if p.ready & bits == bits => {
+                self.relax_lanes::<V, N, LOAD>(buf, at, pat, Some(p), par, out);
+            }
+            Some(p) => {
+                p.ready |= bits;
+                if !self.relax_lanes::<V, N, STORE>(buf, at, pat, Some(&mut *p), par, out) {
+                    p.pure |= bits;
+                }
+            }
+        }
     }
 }
 
@@ -1181,7 +1341,69 @@ struct Local {
     movable: CellMask,
     /// The block's cells whose voxel a rigid brick carries (and is present, not held still).
     rigid_cells: CellMask,
+    /// The block's cells whose voxel's step stamp is known to be set (updated through this
+    /// copy), so that later updates through it need not read the stamp.
+    stamped: CellMask,
+    /// In a kept copy, what the vector kernel works out per cell and direction that stays the
+    /// same over the stage.
+    pre: Option<Box<Pre>>,
 }
+
+/// Rows of four cells of one x parity in a block, the rows the vector kernel updates: row
+/// slot `cx + 2·(ly + BLOCK·lz)` (block coordinates, cx the x parity) holds lanes
+/// `4·slot..4·slot + 4`.
+const ROW_SLOTS: usize = 2 * BLOCK * BLOCK;
+
+/// Lanes of the row slots: the block's cells.
+const PRE_CELLS: usize = 4 * ROW_SLOTS;
+
+/// The kernel's first update of a row slot in a stage works these out ([`Kernel::relax_lanes`]
+/// `STORE`), later ones read them (`LOAD`): they depend only on the keys, springs and rest
+/// scales of the cells and their neighbours, which do not change during the stage. Made by
+/// the same operations either way, so the same bits. Only kept copies ([`BlockCache`]) carry
+/// them: a copy made for one sweep would work them out for nothing.
+struct Pre {
+    /// Per lane, bit k: the neighbour in direction k is present.
+    valid: Vec<u32>,
+    /// Per lane, bit k: the spring in direction k is intact at both ends.
+    intact: Vec<u32>,
+    /// Per lane, bit k: the neighbour in direction k is present across an interface (another
+    /// material or piece: the interface table's spring constant).
+    iface: Vec<u32>,
+    /// Bit per row slot: worked out for this copy.
+    ready: u128,
+    /// Bit per row slot: worked out, and no lane has a neighbour across an interface.
+    pure: u128,
+}
+
+impl Pre {
+    const BYTES: usize = PRE_CELLS * 4 * 3;
+
+    fn new() -> Pre {
+        Pre {
+            valid: vec![0; PRE_CELLS],
+            intact: vec![0; PRE_CELLS],
+            iface: vec![0; PRE_CELLS],
+            ready: 0,
+            pure: 0,
+        }
+    }
+}
+
+/// The first lane of the row slot of the cells of x parity `cx` in row `ly` of plane `lz`
+/// of a block (block coordinates).
+#[inline(always)]
+fn row_slot(cx: usize, ly: usize, lz: usize) -> usize {
+    4 * (cx + 2 * (ly + BLOCK * lz))
+}
+
+/// How [`Kernel::relax_lanes`] gets the constants of [`Pre`]: works them out, works them
+/// out and stores them, or loads them.
+const COMPUTE: u8 = 0;
+const STORE: u8 = 1;
+const LOAD: u8 = 2;
+/// As `LOAD`, for rows without a neighbour across an interface.
+const PURE: u8 = 3;
 
 /// The local indices of the halo of a [`Local`] buffer.
 fn halo() -> &'static [u16] {
@@ -1222,8 +1444,21 @@ impl Local {
             rigid: Vec::new(),
             movable: [0; BLOCK],
             rigid_cells: [0; BLOCK],
+            stamped: [0; BLOCK],
+            pre: None,
         }
     }
+
+    /// A buffer for a kept copy, with room for its [`Pre`].
+    fn kept() -> Local {
+        Local {
+            pre: Some(Box::new(Pre::new())),
+            ..Local::new()
+        }
+    }
+
+    /// Bytes of a kept buffer.
+    const KEPT_BYTES: usize = Local::BYTES + Pre::BYTES;
 }
 
 thread_local! {
@@ -1494,8 +1729,9 @@ mod tests {
     use super::*;
 
     /// A block buffer of jittered lattice positions with random materials, frost damage,
-    /// broken springs, gone cells and growth.
-    fn random_local(seed: u64, h: f32) -> Local {
+    /// broken springs, gone cells and growth; `uniform`: one material and piece (no
+    /// interfaces).
+    fn random_local(seed: u64, h: f32, uniform: bool) -> Local {
         let mut s = seed;
         let mut next = move || {
             s = s
@@ -1513,10 +1749,14 @@ mod tests {
                     buf.py[li] = (ly as f32 + 0.05 * jitter()) * h;
                     buf.pz[li] = (lz as f32 + 0.05 * jitter()) * h;
                     buf.rs[li] = 1.0 + 0.02 * (next() % 100) as f32 / 100.0;
-                    let mat = next() % MATERIAL_COUNT as u32;
+                    let mat = if uniform {
+                        1
+                    } else {
+                        next() % MATERIAL_COUNT as u32
+                    };
                     let frost = if next() % 8 == 0 { KEY_FROST } else { 0 };
                     let gone = if next() % 10 == 0 { KEY_GONE } else { 0 };
-                    let piece = (next() % 3) << KEY_PIECE_SHIFT;
+                    let piece = if uniform { 0 } else { next() % 3 } << KEY_PIECE_SHIFT;
                     buf.key[li] = mat | frost | gone | piece;
                     buf.springs[li] = (next() | next()) & ((1 << NEIGHBOURS) - 1);
                     buf.id[li] = li as u32;
@@ -1527,35 +1767,74 @@ mod tests {
         buf
     }
 
+    /// The rows at `b` (row slots `s`) as [`Kernel::sweep_block_with`] updates them with a
+    /// kept copy's `pre`: the SSE2 kernel, four rows at once.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn rows_sse(
+        kern: &Kernel,
+        buf: &Local,
+        b: Rows,
+        pre: &mut Option<Box<Pre>>,
+    ) -> [Lanes; 4] {
+        let mut out = [Lanes::default(); 4];
+        kern.relax_rows::<Sse, 4>(buf, pre, (b.0, b.1, b.2 | b.3), b.4, &mut out);
+        out
+    }
+
     /// The four-lane SSE2 kernel compiled with the features of [`Kernel::sweep_block_wide`]
     /// (VEX/EVEX encodings of the same operations).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
-    unsafe fn rows_wide(kern: &Kernel, buf: &Local, bases: [usize; 4], par: usize) -> [Lanes; 4] {
-        let mut out = [Lanes::default(); 4];
-        kern.relax_lanes::<Sse, 4>(buf, bases, par, &mut out);
-        out
+    unsafe fn rows_wide(
+        kern: &Kernel,
+        buf: &Local,
+        b: Rows,
+        pre: &mut Option<Box<Pre>>,
+    ) -> [Lanes; 4] {
+        rows_sse(kern, buf, b, pre)
     }
 
     /// The eight-lane kernel as [`Kernel::sweep_block_wide`] calls it for four rows.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn rows_pairs(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
+    unsafe fn rows_pairs(
+        kern: &Kernel,
+        buf: &Local,
+        b: Rows,
+        pre: &mut Option<Box<Pre>>,
+    ) -> [Lanes; 4] {
         let mut out = [Lanes::default(); 4];
-        kern.relax_lanes::<Avx2, 2>(buf, [[b[0], b[1]], [b[2], b[3]]], par, &mut out);
+        let (at, s) = (b.0, b.1);
+        let pairs = (
+            [[at[0], at[1]], [at[2], at[3]]],
+            [[s[0], s[1]], [s[2], s[3]]],
+        );
+        kern.relax_rows::<Avx2, 2>(buf, pre, (pairs.0, pairs.1, b.2 | b.3), b.4, &mut out);
         out
     }
 
     /// The eight-lane kernel as [`Kernel::sweep_block_avx2`] calls it: one vector at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn rows_pair(kern: &Kernel, buf: &Local, b: [usize; 4], par: usize) -> [Lanes; 4] {
+    unsafe fn rows_pair(
+        kern: &Kernel,
+        buf: &Local,
+        b: Rows,
+        pre: &mut Option<Box<Pre>>,
+    ) -> [Lanes; 4] {
         let mut out = [Lanes::default(); 4];
+        let (at, s) = (b.0, b.1);
         let (lo, hi) = out.split_at_mut(2);
-        kern.relax_lanes::<Avx2, 1>(buf, [[b[0], b[1]]], par, lo);
-        kern.relax_lanes::<Avx2, 1>(buf, [[b[2], b[3]]], par, hi);
+        kern.relax_rows::<Avx2, 1>(buf, pre, ([[at[0], at[1]]], [[s[0], s[1]]], b.2), b.4, lo);
+        kern.relax_rows::<Avx2, 1>(buf, pre, ([[at[2], at[3]]], [[s[2], s[3]]], b.3), b.4, hi);
         out
     }
+
+    /// Four rows of a colour plane: their first cells, their row slots, the slots' bits of
+    /// rows 0–1 and 2–3, the x parity.
+    type Rows = ([usize; 4], [usize; 4], u128, u128, usize);
+
+    type Build = unsafe fn(&Kernel, &Local, Rows, &mut Option<Box<Pre>>) -> [Lanes; 4];
 
     #[test]
     #[cfg(target_arch = "x86_64")]
@@ -1592,8 +1871,17 @@ mod tests {
             isa: Isa::Sse2,
         };
         let mut compared = 0;
-        for seed in 0..20 {
-            let mut buf = random_local(seed, h);
+        let mut builds: Vec<Build> = vec![rows_sse];
+        if isa == Isa::Avx512 {
+            builds.push(rows_wide);
+        }
+        if isa != Isa::Sse2 {
+            builds.push(rows_pairs);
+            builds.push(rows_pair);
+        }
+        let (mut loads, mut pure) = (0, 0);
+        for seed in 0..30 {
+            let mut buf = random_local(seed, h, seed >= 20);
             for li in 0..LOCAL * LOCAL * LOCAL {
                 buf.kself[li] = stiff.same[(buf.key[li] & 0x1F) as usize];
             }
@@ -1601,28 +1889,56 @@ mod tests {
                 for cx in 0..2 {
                     let bases: [usize; 4] =
                         std::array::from_fn(|r| local_index(1 + cx, 1 + 2 * r, lz));
+                    let slots: [usize; 4] = std::array::from_fn(|r| row_slot(cx, 2 * r, lz - 1));
+                    let bits = slots.map(|s| 1u128 << (s / 4));
                     let par = (1 + cx) & 1;
+                    let rows_at: Rows = (bases, slots, bits[0] | bits[1], bits[2] | bits[3], par);
                     // SAFETY: the bases are inner cells of the padded buffer.
                     let mut rows = [Lanes::default(); 4];
-                    unsafe { kern.relax_lanes::<Sse, 4>(&buf, bases, par, &mut rows) };
-                    let mut others = Vec::new();
-                    if isa == Isa::Avx512 {
-                        // SAFETY: as above, and the features were detected.
-                        others.push(unsafe { rows_wide(&kern, &buf, bases, par) });
-                    }
-                    if isa != Isa::Sse2 {
-                        // SAFETY: as above.
-                        others.push(unsafe { rows_pairs(&kern, &buf, bases, par) });
-                        others.push(unsafe { rows_pair(&kern, &buf, bases, par) });
-                    }
-                    for w in others {
-                        for r in 0..4 {
-                            assert_eq!(
-                                w[r].p.map(|a| a.map(f32::to_bits)),
-                                rows[r].p.map(|a| a.map(f32::to_bits))
-                            );
-                            assert_eq!(w[r].n.map(f32::to_bits), rows[r].n.map(f32::to_bits));
-                            assert_eq!(w[r].evals, rows[r].evals);
+                    unsafe {
+                        kern.relax_lanes::<Sse, 4, COMPUTE>(
+                            &buf, bases, slots, None, par, &mut rows,
+                        )
+                    };
+                    // Each build without the constants of a kept copy (every lane), then with
+                    // a kept copy's: worked out and stored, then loaded (the lanes the sweep
+                    // moves: not gone).
+                    for build in &builds {
+                        let mut pre = None;
+                        for round in 0..3 {
+                            if round == 1 {
+                                pre = Some(Box::new(Pre::new()));
+                            }
+                            if round == 2 {
+                                let p = pre.as_deref().unwrap();
+                                let all = bits.iter().fold(0, |a, b| a | b);
+                                assert_eq!(p.ready, all);
+                                loads += 1;
+                                pure += (p.pure != 0) as usize;
+                            }
+                            // SAFETY: as above, and the features were detected.
+                            let w = unsafe { build(&kern, &buf, rows_at, &mut pre) };
+                            for r in 0..4 {
+                                for lane in 0..4 {
+                                    if round > 0 && buf.key[bases[r] + lane] & KEY_GONE != 0 {
+                                        continue;
+                                    }
+                                    let got = (
+                                        w[r].p.map(|a| a[lane].to_bits()),
+                                        w[r].n[lane].to_bits(),
+                                        w[r].evals[lane],
+                                    );
+                                    let want = (
+                                        rows[r].p.map(|a| a[lane].to_bits()),
+                                        rows[r].n[lane].to_bits(),
+                                        rows[r].evals[lane],
+                                    );
+                                    assert_eq!(
+                                        got, want,
+                                        "seed {seed} round {round} row {r} lane {lane}"
+                                    );
+                                }
+                            }
                         }
                     }
                     for (r, &base) in bases.iter().enumerate() {
@@ -1642,6 +1958,10 @@ mod tests {
                 }
             }
         }
-        assert!(compared > 4000, "{compared} cells compared");
+        assert!(compared > 6000, "{compared} cells compared");
+        assert!(
+            pure > 0 && pure < loads,
+            "{pure} of {loads} loaded rows without interfaces"
+        );
     }
 }
