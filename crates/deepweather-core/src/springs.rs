@@ -184,8 +184,9 @@ pub struct SolverState {
     pub isa_limit: Option<Isa>,
 }
 
-/// Most memory the kept block copies ([`BlockCache`]) take, bytes.
-const CACHE_BYTES: usize = 64 << 20;
+/// Most memory the kept block copies ([`BlockCache`]) take, bytes: 1,927 copies with their
+/// [`Pre`] (as many as 64 MB held before they carried it).
+const CACHE_BYTES: usize = 78 << 20;
 
 /// Copies of blocks ([`Local`]) kept over the sweeps of one step: the first sweep of a block
 /// in a step copies it whole ([`Kernel::fill`]); later ones re-read only the positions its
