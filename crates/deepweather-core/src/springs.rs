@@ -1507,7 +1507,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // The first step: every block is swept once (gravity and any initial growth); later,
     // the blocks of the voxels left unconverged and of those changed by other stages.
     let mut grid = solver.blocks.take().expect("built above");
-    if ctx.step == 0 && solver.residual.is_empty() {
+    let every_block = ctx.step == 0 && solver.residual.is_empty();
+    if every_block {
         grid.mark_all();
     }
     for &v in solver.residual.iter().chain(&solver.seeds) {
@@ -1549,14 +1550,15 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             by_colour[(x & 1) | (y & 1) << 1 | (z & 1) << 2].push(b);
         }
         // Copies are kept for blocks that may be swept again later in the step: not in the
-        // last sweep, nor in the first (on the first step every block is swept once, and most
-        // converge at once), each block its own slot, so the workers of a pass share the pool.
+        // last sweep, nor in the first sweep of the first step (every block is swept once
+        // then, and most converge at once), each block its own slot, so the workers of a pass
+        // share the pool.
         let slots: Vec<Vec<Option<(usize, bool)>>> = by_colour
             .iter()
             .map(|blocks| {
                 blocks
                     .iter()
-                    .map(|&b| cache.slot_for(b as usize, sweep > 0 && !last))
+                    .map(|&b| cache.slot_for(b as usize, (sweep > 0 || !every_block) && !last))
                     .collect()
             })
             .collect();
