@@ -1164,7 +1164,7 @@ impl Kernel<'_> {
     }
 
     /// [`Kernel::relax_lanes`] of the rows `at` (their row slots and the slots' bits in
-    /// `rows`): with the constants of [`Pre`] loaded where `pre` has them for every row,
+    /// `rows`): with the bits of [`Pre`] loaded where `pre` has them for every row,
     /// worked out and stored where it lacks some, worked out alone without a `pre`.
     ///
     /// # Safety
@@ -1359,8 +1359,8 @@ const ROW_SLOTS: usize = 2 * BLOCK * BLOCK;
 const PRE_CELLS: usize = 4 * ROW_SLOTS;
 
 /// The kernel's first update of a row slot in a stage works these out ([`Kernel::relax_lanes`]
-/// `STORE`), later ones read them (`LOAD`): they depend only on the keys, springs and rest
-/// scales of the cells and their neighbours, which do not change during the stage. Made by
+/// `STORE`), later ones read them (`LOAD`, `PURE`): they depend only on the keys and springs
+/// of the cells and their neighbours, which do not change during the stage. Made by
 /// the same operations either way, so the same bits. Only kept copies ([`BlockCache`]) carry
 /// them: a copy made for one sweep would work them out for nothing.
 struct Pre {
@@ -1398,8 +1398,8 @@ fn row_slot(cx: usize, ly: usize, lz: usize) -> usize {
     4 * (cx + 2 * (ly + BLOCK * lz))
 }
 
-/// How [`Kernel::relax_lanes`] gets the constants of [`Pre`]: works them out, works them
-/// out and stores them, or loads them.
+/// How [`Kernel::relax_lanes`] gets the bits of [`Pre`]: works them out, works them out
+/// and stores them, or loads them.
 const COMPUTE: u8 = 0;
 const STORE: u8 = 1;
 const LOAD: u8 = 2;
@@ -1903,7 +1903,7 @@ mod tests {
                             &buf, bases, slots, None, par, &mut rows,
                         )
                     };
-                    // Each build without the constants of a kept copy (every lane), then with
+                    // Each build without the bits of a kept copy (every lane), then with
                     // a kept copy's: worked out and stored, then loaded (the lanes the sweep
                     // moves: not gone).
                     for build in &builds {
