@@ -4,10 +4,13 @@
 //! the fastest and the median time and the work done, which is the same every time: an A/B
 //! measure of the solver kernel that the machine's noise affects less than a full run.
 //!
-//! `cargo run --release --example springs_rep -- [PRESET] [WARMUP] [REPS] [ISA]`: ISA (sse2, avx2,
-//! avx512) limits the sweep's vector build (the same bits).
+//! `cargo run --release --example springs_rep -- [PRESET] [WARMUP] [REPS] [ISA] [STAGE]`: ISA
+//! (sse2, avx2, avx512, or `-` for the widest) limits the sweep's vector build (the same bits);
+//! STAGE (a name of `deepweather_core::stats::STAGES`, `springs` unless given) repeats another
+//! stage the same way, after the stages before it, e.g. `standard-wall 8 11 - breakage`.
 
 use deepweather_core::material::MaterialId;
+use deepweather_core::stats::STAGES;
 use deepweather_core::{preset, Scene, Simulation};
 
 /// The bench scenario: iron, rust and pipe cavities held saturated.
@@ -20,7 +23,15 @@ fn main() {
     let name = args.get(1).cloned().unwrap_or("standard-wall".into());
     let warmup: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let reps: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(15);
-    let isa = args.get(4).map(|s| s.parse().unwrap());
+    let isa = args
+        .get(4)
+        .filter(|s| *s != "-")
+        .map(|s| s.parse().unwrap());
+    let stage_name = args.get(5).map(String::as_str).unwrap_or("springs");
+    let stage = STAGES
+        .iter()
+        .position(|&s| s == stage_name)
+        .unwrap_or_else(|| panic!("STAGE {stage_name:?} is not one of {STAGES:?}"));
     let scene = Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap();
     let mut sim = Simulation::new(scene, 0).unwrap();
     sim.state.solver.isa_limit = isa;
@@ -29,8 +40,8 @@ fn main() {
         sim.step();
     }
     wet(&mut sim);
-    for stage in 0..3 {
-        sim.run_stage(stage);
+    for before in 0..stage {
+        sim.run_stage(before);
     }
     let base = sim.state.clone();
     let mut times = Vec::new();
@@ -38,12 +49,12 @@ fn main() {
         let mut next = base.clone();
         next.solver.reuse_buffers(&mut sim.state.solver);
         sim.state = next;
-        times.push(sim.run_stage(3).as_secs_f64() * 1e3);
+        times.push(sim.run_stage(stage).as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);
     let sv = &sim.state.solver;
     println!(
-        "springs min {:.1} ms median {:.1} ms updates {} evals {} residual {} ({} reps)",
+        "{stage_name} min {:.1} ms median {:.1} ms updates {} evals {} residual {} ({} reps)",
         times[0],
         times[reps / 2],
         sv.last_updates,

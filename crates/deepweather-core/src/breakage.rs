@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::lattice::NEIGHBOURS;
 use crate::sim::StepContext;
-use crate::springs::{break_springs, partner, strain, strides, PairTable};
+use crate::springs::{break_springs, length2, partner, rest_length, strain, strides, PairTable};
 use crate::state::State;
 
 /// Runs the breakage stage for one step.
@@ -87,7 +87,12 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     if touch[w] == step_stamp && w < v {
                         continue;
                     }
-                    let r = ratio(v, w, k);
+                    let (_, eps_b) = pairs.pair(vx, v, w);
+                    let rest = rest_length(rs, h, v, w, k);
+                    if certainly_not_overloaded(length2(vx, v, w), rest, eps_b) {
+                        continue;
+                    }
+                    let r = strain(vx, rs, h, v, w, k) / eps_b;
                     if r > 1.0 {
                         let m = *mv.get_or_insert_with(|| max_ratio(v));
                         if r >= m || r >= max_ratio(w) {
@@ -101,4 +106,70 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         .collect();
     let ends = break_springs(lattice, voxels, &found, events, solver);
     cracks.add_points(&ends, &voxels.pos);
+}
+
+/// Break strains below this use the exact test alone (see [`certainly_not_overloaded`]).
+const EPS_FILTERED: f32 = 1e-6;
+
+/// Whether a spring of squared length `len2`, rest length `rest` and break strain `eps_b` is
+/// certainly not overloaded: [`strain`]`/eps_b` ≤ 1 as computed. Multiplications only, no
+/// square root or division: |d|² ≤ (L·(1 + ε_b/2))². Most springs a step checks pass here, and
+/// only the others pay for the exact ratio.
+///
+/// Why that is certain: with u = 2⁻²⁴, the computed |d| (a correctly rounded, monotonic
+/// square root) is then at most L(1 + ε_b/2)(1 + 4u); |d| − L is exact (Sterbenz); the
+/// strain is at most (ε_b/2 + 4u)(1 + u) and the ratio at most (1/2 + 4u/ε_b)(1 + u)², below
+/// 1 for every ε_b ≥ [`EPS_FILTERED`] (there 4u/ε_b ≤ 0.24). Smaller break strains, NaN
+/// lengths and non-finite limits fall through to the exact test.
+#[inline]
+fn certainly_not_overloaded(len2: f32, rest: f32, eps_b: f32) -> bool {
+    let lim = rest * (1.0 + 0.5 * eps_b);
+    eps_b >= EPS_FILTERED && lim.is_finite() && len2 <= lim * lim
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::{Rng, Stream};
+
+    /// The ratio as [`strain`] computes it, from the same squared length.
+    fn exact_ratio(len2: f32, rest: f32, eps_b: f32) -> f32 {
+        (len2.sqrt() - rest) / rest / eps_b
+    }
+
+    #[test]
+    fn the_filter_never_passes_an_overloaded_spring_and_passes_most_others() {
+        let mut rng = Rng::new(7, Stream::Generator, 0, 0);
+        let mut f = || rng.uniform() as f32;
+        let (mut passed, mut below) = (0u32, 0u32);
+        for i in 0..200_000 {
+            // Break strains 10⁻⁶–10⁻², rest lengths around h = 2 mm (×1, ×√2, grown),
+            // strains from −ε_b to 3ε_b, so many lie right at the filter's edge ε_b/2.
+            let eps_b = 10f32.powf(-6.0 + 4.0 * f());
+            let rest = 0.002 * (1.0 + f()) * if i % 2 == 0 { 1.0 } else { 1.414 };
+            let strain = eps_b * (4.0 * f() - 1.0);
+            let dir = [f() - 0.5, f() - 0.5, f() - 0.5];
+            let n = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+            let len = rest * (1.0 + strain);
+            let d = dir.map(|c| c / n * len);
+            let len2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            let r = exact_ratio(len2, rest, eps_b);
+            if certainly_not_overloaded(len2, rest, eps_b) {
+                passed += 1;
+                assert!(
+                    r <= 1.0,
+                    "passed a spring of ratio {r} (ε_b {eps_b}, L {rest})"
+                );
+            }
+            below += (r < 0.4) as u32;
+        }
+        // Everything clearly below the limit passes (ratio < 0.4 of it: strain < 0.4 ε_b).
+        assert!(
+            passed >= below,
+            "passed {passed} of {below} clearly safe springs"
+        );
+        // Break strains below the filtered range always take the exact test.
+        assert!(!certainly_not_overloaded(0.0, 1.0, 1e-7));
+        assert!(!certainly_not_overloaded(f32::NAN, 1.0, 1e-3));
+    }
 }

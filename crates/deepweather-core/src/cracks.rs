@@ -339,23 +339,21 @@ fn crossing_springs(
     let mut out = Vec::new();
     for kz in lo[2]..=hi[2] {
         for iy in lo[1]..=hi[1] {
+            // The directions whose partner would leave the box from this row's cells.
+            let row_out = leaving(1, iy, &lo, &hi) | leaving(2, kz, &lo, &hi);
             for ix in lo[0]..=hi[0] {
                 let v = lattice.occupancy[lattice.index(ix, iy, kz)];
                 if v == EMPTY {
                     continue;
                 }
                 let v = v as usize;
-                for k in (0..NEIGHBOURS).step_by(2) {
-                    // The partner's cell must be inside the box too.
-                    let o = OFFSETS[k];
-                    let q = [
-                        ix as i64 + o[0] as i64,
-                        iy as i64 + o[1] as i64,
-                        kz as i64 + o[2] as i64,
-                    ];
-                    if (0..3).any(|i| q[i] < lo[i] as i64 || q[i] > hi[i] as i64) {
-                        continue;
-                    }
+                // The springs of v (each once: even directions) whose partner's cell is in
+                // the box too, in direction order.
+                let out_of_box = row_out | leaving(0, ix, &lo, &hi);
+                let mut ks = voxels.springs[v] & EVEN_DIRECTIONS & !out_of_box;
+                while ks != 0 {
+                    let k = ks.trailing_zeros() as usize;
+                    ks &= ks - 1;
                     let Some(w) = partner(lattice, voxels, &stride, v, k) else {
                         continue;
                     };
@@ -367,6 +365,48 @@ fn crossing_springs(
         }
     }
     out
+}
+
+/// The even members of the 18 directions: each spring once, from its end whose direction
+/// to the other is even.
+const EVEN_DIRECTIONS: u32 = {
+    let mut m = 0;
+    let mut k = 0;
+    while k < NEIGHBOURS {
+        m |= 1 << k;
+        k += 2;
+    }
+    m
+};
+
+/// The directions (bits) whose offset along `axis` is `d` (−1 or 1).
+const fn along(axis: usize, d: i32) -> u32 {
+    let mut m = 0;
+    let mut k = 0;
+    while k < NEIGHBOURS {
+        if OFFSETS[k][axis] == d {
+            m |= 1 << k;
+        }
+        k += 1;
+    }
+    m
+}
+
+/// [`along`] for each axis, towards −1 and towards +1.
+const ALONG: [[u32; 2]; 3] = [
+    [along(0, -1), along(0, 1)],
+    [along(1, -1), along(1, 1)],
+    [along(2, -1), along(2, 1)],
+];
+
+/// The directions (bits) that leave the box `lo..=hi` along `axis` from a cell at coordinate
+/// `c` in it: towards −1 from its low face, towards +1 from its high face. The offsets are
+/// −1, 0 or 1 on each axis, so a neighbour of a cell in the box is in the box unless one of
+/// its axes leaves it this way.
+#[inline]
+fn leaving(axis: usize, c: usize, lo: &[usize; 3], hi: &[usize; 3]) -> u32 {
+    let [neg, pos] = ALONG[axis];
+    (if c == lo[axis] { neg } else { 0 }) | (if c == hi[axis] { pos } else { 0 })
 }
 
 /// Runs the cracks stage for one step.

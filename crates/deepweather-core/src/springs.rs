@@ -385,14 +385,26 @@ pub fn contact(
     (w != crate::lattice::EMPTY && voxels.flags[w as usize] & FALLEN == 0).then_some(w as usize)
 }
 
+/// Rest length L of the spring between `v` and `w` in direction `k`, m: the lattice
+/// spacing scaled by the mean of the two ends' rest scales (their growth).
+#[inline(always)]
+pub fn rest_length(rest_scale: &[f32], h: f32, v: usize, w: usize, k: usize) -> f32 {
+    rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w])
+}
+
+/// Squared length |d|² of the spring between `v` and `w`, m².
+#[inline(always)]
+pub fn length2(voxels: &VoxelSet, v: usize, w: usize) -> f32 {
+    let (a, b) = (voxels.pos[v], voxels.pos[w]);
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+}
+
 /// Strain (|d| − L)/L of the spring between `v` and `w` in direction `k`.
 #[inline]
 pub fn strain(voxels: &VoxelSet, rest_scale: &[f32], h: f32, v: usize, w: usize, k: usize) -> f32 {
-    let (a, b) = (voxels.pos[v], voxels.pos[w]);
-    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
-    (len - rest) / rest
+    let rest = rest_length(rest_scale, h, v, w, k);
+    (length2(voxels, v, w).sqrt() - rest) / rest
 }
 
 /// The force on voxel `v` (at its position) from its neighbour `w` in direction `k`, and the
@@ -411,7 +423,7 @@ pub fn spring_force(
 ) -> Option<([f32; 3], f32)> {
     let intact = voxels.springs[v] & (1 << k) != 0 && voxels.springs[w] & (1 << (k ^ 1)) != 0;
     let (kk, _) = pairs.pair(voxels, v, w);
-    let rest = rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w]);
+    let rest = rest_length(rest_scale, h, v, w, k);
     pair_force(voxels.pos[v], voxels.pos[w], rest, kk, intact).map(|f| (f, kk))
 }
 
