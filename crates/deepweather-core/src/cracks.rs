@@ -12,7 +12,7 @@
 //!    start at the crack points' own voxels do not count);
 //! 4. cracks sharing points are merged (union–find over crack ids).
 //!
-//! A spatial hash with cells of edge r makes the neighbour query constant time, so the stage
+//! A spatial hash with cells of edge 2r makes the neighbour query constant time, so the stage
 //! is linear in the number of new crack points. Each point remembers the point it joined,
 //! which gives every crack a tree of edges: the polylines written by [`write_cracks_ply`].
 
@@ -30,6 +30,11 @@ use crate::voxel::VoxelSet;
 
 /// No point / no crack.
 pub const NONE: u32 = u32::MAX;
+
+/// Edge of the spatial hash's cells, in crack radii: a query reads the cells its box of
+/// edge 2r overlaps, 8 of them nearly always (27 with cells of edge r, which checkpoints of
+/// earlier versions keep; both give the same points).
+const CELL_RADII: f32 = 2.0;
 
 /// The assigned crack points, their crack ids (0.. in order of appearance) and the crack edges
 /// (pairs of indices into `points`).
@@ -59,7 +64,7 @@ pub struct CrackSet {
     pub pending: Vec<u32>,
     /// The crack point of each voxel that has one.
     pub by_voxel: FastMap<u32, u32>,
-    /// Spatial hash: cell (of edge r) → assigned points.
+    /// Spatial hash: cell (of edge `cell`) → assigned points.
     grid: FastMap<(i32, i32, i32), Vec<u32>>,
     /// Edge of the hash cells, m (0 until the first run).
     cell: f32,
@@ -132,14 +137,18 @@ impl CrackSet {
 
     /// Assigned points within `r` of `p` with an id below `before`, ascending. The hash's lists
     /// hold their points in id order (placed in that order), so each is read only up to
-    /// `before`.
+    /// `before`. The cells read are those the box of half-edge r (and a margin for rounding)
+    /// around `p` overlaps: with cells of edge 2r, 8 of them nearly always, for any r and cell
+    /// edge the same answer.
     fn near(&self, p: [f32; 3], r: f32, before: u32) -> Vec<u32> {
-        let (i, j, k) = self.key(p);
+        let m = r * (1.0 + 1e-3);
+        let lo = self.key([p[0] - m, p[1] - m, p[2] - m]);
+        let hi = self.key([p[0] + m, p[1] + m, p[2] + m]);
         let mut out = Vec::new();
-        for di in -1..=1 {
-            for dj in -1..=1 {
-                for dk in -1..=1 {
-                    if let Some(list) = self.grid.get(&(i + di, j + dj, k + dk)) {
+        for i in lo.0..=hi.0 {
+            for j in lo.1..=hi.1 {
+                for k in lo.2..=hi.2 {
+                    if let Some(list) = self.grid.get(&(i, j, k)) {
                         for &q in list.iter().take_while(|&&q| q < before) {
                             if dist2(self.points[q as usize], p) <= r * r {
                                 out.push(q);
@@ -429,7 +438,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
     let r = (ctx.scene.mechanics.crack_radius_h * lattice.h) as f32;
     if cs.cell == 0.0 {
-        cs.cell = r;
+        cs.cell = CELL_RADII * r;
     }
     let segments = cs.cluster(|v| voxels.in_wall(v as usize), r);
     // Step 3.3: springs crossing each segment p–q break.
@@ -505,6 +514,48 @@ mod tests {
             cs.grid.entry(key).or_default().push(p);
         }
         segments
+    }
+
+    #[test]
+    fn the_neighbour_query_finds_every_point_within_r_whatever_the_cell_edge() {
+        // Points on a lattice of spacing r/2 (many exactly r apart, on cell faces) and
+        // scattered ones, in hashes of cells of edge r (older checkpoints), 2r and 0.7r.
+        let r = 0.003f32;
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut draw = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut pts = Vec::new();
+        for i in 0..8 {
+            for j in 0..8 {
+                for k in 0..4 {
+                    pts.push([i as f32 * r / 2.0, j as f32 * r / 2.0, k as f32 * r / 2.0]);
+                }
+            }
+        }
+        for _ in 0..300 {
+            pts.push([0.012 * draw() - 0.004, 0.012 * draw(), 0.006 * draw()]);
+        }
+        for cell in [r, 2.0 * r, 0.7 * r] {
+            let mut cs = CrackSet {
+                cell,
+                ..CrackSet::default()
+            };
+            for (id, &p) in pts.iter().enumerate() {
+                cs.points.push(p);
+                cs.grid.entry(cs.key(p)).or_default().push(id as u32);
+            }
+            for (id, &p) in pts.iter().enumerate() {
+                let before = if id % 2 == 0 { u32::MAX } else { id as u32 };
+                let want: Vec<u32> = (0..pts.len() as u32)
+                    .filter(|&q| q < before && dist2(pts[q as usize], p) <= r * r)
+                    .collect();
+                assert_eq!(cs.near(p, r, before), want, "point {id}, cells of {cell} m");
+            }
+        }
     }
 
     #[test]
