@@ -4,7 +4,8 @@
 //! The stage runs only when springs broke in this step, and only as far as it must: from each
 //! end of a broken spring it runs a best-first search over intact springs, ordered by the
 //! lattice distance to the nearest fixed face of the scene, that stops as soon as it reaches a
-//! fixed voxel or a voxel already found anchored in this step. Anchored searches mark all they
+//! fixed voxel or a voxel already found anchored in this step, or finds one linked to a voxel
+//! it visits (it would reach it; only whether it does decides the result). Anchored searches mark all they
 //! visited as anchored (connectivity is transitive), so later searches stop early. A search
 //! that runs out of voxels has found a whole component with no fixed voxel: its voxels are
 //! flagged `LOOSE` and recorded as a loose piece for [`crate::falling`]. Loose voxels stay
@@ -73,17 +74,28 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             Reverse(face_distance(lattice, faces, voxels.cell[s] as usize)),
             Reverse(start),
         ));
+        let anchored_at =
+            |w: usize| voxels.flags[w] & FIXED != 0 || solver.anchor[w] == anchored_stamp;
         let mut anchored = false;
-        while let Some((_, Reverse(v))) = heap.pop() {
+        'search: while let Some((_, Reverse(v))) = heap.pop() {
             let vi = v as usize;
             visited.push(v);
-            if voxels.flags[vi] & FIXED != 0 || solver.anchor[vi] == anchored_stamp {
+            if anchored_at(vi) {
                 anchored = true;
                 break;
             }
             for k in 0..NEIGHBOURS {
                 if let Some(w) = partner(lattice, voxels, &stride, vi, k) {
-                    if solver.stamp[w] != epoch && voxels.flags[w] & (LOOSE | FALLEN) == 0 {
+                    if voxels.flags[w] & (LOOSE | FALLEN) != 0 {
+                        continue;
+                    }
+                    // A neighbour that is fixed or anchored anchors the search at once: the
+                    // search would reach it, and only whether it does decides the result.
+                    if anchored_at(w) {
+                        anchored = true;
+                        break 'search;
+                    }
+                    if solver.stamp[w] != epoch {
                         solver.stamp[w] = epoch;
                         heap.push((
                             Reverse(face_distance(lattice, faces, voxels.cell[w] as usize)),
