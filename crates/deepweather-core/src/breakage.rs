@@ -20,7 +20,9 @@ use rayon::prelude::*;
 
 use crate::lattice::NEIGHBOURS;
 use crate::sim::StepContext;
-use crate::springs::{break_springs, length2, partner, rest_length, strain, strides, PairTable};
+use crate::springs::{
+    break_springs, length2_between, partner, rest_length_of, strain, strides, PairEnd, PairTable,
+};
 use crate::state::State;
 
 /// Runs the breakage stage for one step.
@@ -79,6 +81,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             let mut out = Vec::new();
             for &v in chunk {
                 let v = v as usize;
+                // What the springs of v read of it, read once.
+                let (end_v, pos_v, rs_v) = (PairEnd::of(vx, v), vx.pos[v], rs[v]);
                 let mut mv = None;
                 for k in 0..NEIGHBOURS {
                     let Some(w) = partner(lattice, vx, &stride, v, k) else {
@@ -87,9 +91,9 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     if touch[w] == step_stamp && w < v {
                         continue;
                     }
-                    let (_, eps_b) = pairs.pair(vx, v, w);
-                    let rest = rest_length(rs, h, v, w, k);
-                    if certainly_not_overloaded(length2(vx, v, w), rest, eps_b) {
+                    let (_, eps_b) = pairs.pair_of(end_v, PairEnd::of(vx, w));
+                    let rest = rest_length_of(k, h, rs_v, rs[w]);
+                    if certainly_not_overloaded(length2_between(pos_v, vx.pos[w]), rest, eps_b) {
                         continue;
                     }
                     let r = strain(vx, rs, h, v, w, k) / eps_b;

@@ -97,17 +97,44 @@ impl PairTable {
     /// (k, ε_b) of the spring between voxels `a` and `b`.
     #[inline(always)]
     pub fn pair(&self, v: &VoxelSet, a: usize, b: usize) -> (f32, f32) {
-        let (ma, mb) = (mech_material(v, a), mech_material(v, b));
-        let (mut k, mut eps) = if ma == mb && v.piece[a] == v.piece[b] {
+        self.pair_of(PairEnd::of(v, a), PairEnd::of(v, b))
+    }
+
+    /// [`PairTable::pair`] of two ends read beforehand (one end's read once for all its
+    /// springs).
+    #[inline(always)]
+    pub fn pair_of(&self, a: PairEnd, b: PairEnd) -> (f32, f32) {
+        let (ma, mb) = (a.material, b.material);
+        let (mut k, mut eps) = if ma == mb && a.piece == b.piece {
             (self.k_same[ma], self.eps_same[ma])
         } else {
             (self.k_iface[ma][mb], self.eps_iface[ma][mb])
         };
-        if (v.flags[a] | v.flags[b]) & FROST_DAMAGED != 0 {
+        if a.frost || b.frost {
             k *= self.damage;
             eps *= self.damage;
         }
         (k, eps)
+    }
+}
+
+/// What [`PairTable::pair`] reads of one end of a spring.
+#[derive(Clone, Copy, Debug)]
+pub struct PairEnd {
+    material: usize,
+    piece: u32,
+    frost: bool,
+}
+
+impl PairEnd {
+    /// Voxel `i`'s.
+    #[inline(always)]
+    pub fn of(v: &VoxelSet, i: usize) -> PairEnd {
+        PairEnd {
+            material: mech_material(v, i),
+            piece: v.piece[i],
+            frost: v.flags[i] & FROST_DAMAGED != 0,
+        }
     }
 }
 
@@ -389,13 +416,24 @@ pub fn contact(
 /// spacing scaled by the mean of the two ends' rest scales (their growth).
 #[inline(always)]
 pub fn rest_length(rest_scale: &[f32], h: f32, v: usize, w: usize, k: usize) -> f32 {
-    rest_factor(k) * h * 0.5 * (rest_scale[v] + rest_scale[w])
+    rest_length_of(k, h, rest_scale[v], rest_scale[w])
+}
+
+/// [`rest_length`] from the two ends' rest scales `rv` and `rw`.
+#[inline(always)]
+pub fn rest_length_of(k: usize, h: f32, rv: f32, rw: f32) -> f32 {
+    rest_factor(k) * h * 0.5 * (rv + rw)
 }
 
 /// Squared length |d|² of the spring between `v` and `w`, m².
 #[inline(always)]
 pub fn length2(voxels: &VoxelSet, v: usize, w: usize) -> f32 {
-    let (a, b) = (voxels.pos[v], voxels.pos[w]);
+    length2_between(voxels.pos[v], voxels.pos[w])
+}
+
+/// Squared length |b − a|² of the spring between ends at `a` and `b`, m².
+#[inline(always)]
+pub fn length2_between(a: [f32; 3], b: [f32; 3]) -> f32 {
     let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
