@@ -5,12 +5,12 @@
 //! end of a broken spring it runs a best-first search over intact springs, ordered by the
 //! lattice distance to the nearest fixed face of the scene, that stops as soon as it reaches a
 //! fixed voxel or a voxel already found anchored in this step, or finds one linked to a voxel
-//! it visits (it would reach it; only whether it does decides the result). Anchored searches mark all they
-//! visited as anchored (connectivity is transitive), so later searches stop early. A search
-//! that runs out of voxels has found a whole component with no fixed voxel: its voxels are
-//! flagged `LOOSE` and recorded as a loose piece for [`crate::falling`]. Loose voxels stay
-//! where they are (the solver does not move them) until they fall; new voxels do not link to
-//! them.
+//! it visits (it would reach it; only whether it does decides the result). Anchored searches
+//! mark all they visited as anchored (connectivity is transitive), so later searches stop
+//! early. A search that runs out of voxels has found a whole component with no fixed voxel:
+//! its voxels are flagged `LOOSE` and recorded as a loose piece for [`crate::falling`]. Loose
+//! voxels stay where they are (the solver does not move them) until they fall; new voxels do
+//! not link to them.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
