@@ -521,13 +521,8 @@ mod tests {
         // Points on a lattice of spacing r/2 (many exactly r apart, on cell faces) and
         // scattered ones, in hashes of cells of edge r (older checkpoints), 2r and 0.7r.
         let r = 0.003f32;
-        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
-        let mut draw = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rng = crate::rng::Rng::new(11, crate::rng::Stream::Generator, 0, 0);
+        let mut draw = || rng.uniform() as f32;
         let mut pts = Vec::new();
         for i in 0..8 {
             for j in 0..8 {
