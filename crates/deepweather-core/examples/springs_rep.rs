@@ -8,6 +8,11 @@
 //! (sse2, avx2, avx512, or `-` for the widest) limits the sweep's vector build (the same bits);
 //! STAGE (a name of `deepweather_core::stats::STAGES`, `springs` unless given) repeats another
 //! stage the same way, after the stages before it, e.g. `standard-wall 8 11 - breakage`.
+//!
+//! With `--from DIR` (anywhere among the arguments), the state is the checkpoint of the run in
+//! the output folder DIR (`deepweather run`) after WARMUP more steps of that run, as it would
+//! go on (nothing held wet; PRESET is then ignored): a stage late in a real run, e.g.
+//! `--from out/standard-wall standard-wall 2 11 - water`.
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::stats::STAGES;
@@ -19,7 +24,12 @@ fn wet(sim: &mut Simulation) {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
+    let mut args: Vec<String> = std::env::args().collect();
+    let from: Option<std::path::PathBuf> = args.iter().position(|a| a == "--from").map(|i| {
+        let dir = args.get(i + 1).expect("--from DIR").into();
+        args.drain(i..i + 2);
+        dir
+    });
     let name = args.get(1).cloned().unwrap_or("standard-wall".into());
     let warmup: u64 = args.get(2).map(|s| s.parse().unwrap()).unwrap_or(8);
     let reps: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(15);
@@ -32,14 +42,31 @@ fn main() {
         .iter()
         .position(|&s| s == stage_name)
         .unwrap_or_else(|| panic!("STAGE {stage_name:?} is not one of {STAGES:?}"));
-    let scene = Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap();
-    let mut sim = Simulation::new(scene, 0).unwrap();
+    let mut sim = match &from {
+        Some(dir) => {
+            let text = std::fs::read_to_string(dir.join("scene.toml")).unwrap();
+            let scene = Scene::from_toml_str(&text, &[]).unwrap();
+            let path = dir.join("checkpoint.ckpt");
+            let bytes = deepweather_core::checkpoint::read(&path).unwrap();
+            Simulation::from_checkpoint(scene, &bytes, &path.display().to_string(), 0).unwrap()
+        }
+        None => Simulation::new(
+            Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap(),
+            0,
+        )
+        .unwrap(),
+    };
     sim.state.solver.isa_limit = isa;
+    let held_wet = from.is_none();
     for _ in 0..warmup {
-        wet(&mut sim);
+        if held_wet {
+            wet(&mut sim);
+        }
         sim.step();
     }
-    wet(&mut sim);
+    if held_wet {
+        wet(&mut sim);
+    }
     for before in 0..stage {
         sim.run_stage(before);
     }

@@ -93,6 +93,25 @@ impl FastDiv {
     }
 }
 
+/// Cell coordinates by [`FastDiv`] instead of division, for lattices whose cell indices fit
+/// 32 bits and whose nx, ny are ≥ 2 ([`Lattice::coord_div`]): the same (ix, iy, kz) as
+/// [`Lattice::coords`].
+#[derive(Clone, Copy, Debug)]
+pub struct CoordDiv {
+    x: FastDiv,
+    y: FastDiv,
+}
+
+impl CoordDiv {
+    /// (ix, iy, kz) of `cell`.
+    #[inline]
+    pub fn coords(self, cell: u32) -> (usize, usize, usize) {
+        let (r, ix) = self.x.div_rem(cell);
+        let (kz, iy) = self.y.div_rem(r);
+        (ix as usize, iy as usize, kz as usize)
+    }
+}
+
 /// The occupancy grid and its geometry.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Lattice {
@@ -156,6 +175,18 @@ impl Lattice {
         (ix, r % self.ny, r / self.ny)
     }
 
+    /// Dividers for [`CoordDiv::coords`], where they apply (every cell index fits 32 bits,
+    /// nx, ny ≥ 2).
+    pub fn coord_div(&self) -> Option<CoordDiv> {
+        if self.occupancy.len() > u32::MAX as usize {
+            return None;
+        }
+        Some(CoordDiv {
+            x: FastDiv::new(self.nx)?,
+            y: FastDiv::new(self.ny)?,
+        })
+    }
+
     /// The neighbour of `cell` in direction `k`, if inside the lattice.
     #[inline]
     pub fn neighbour(&self, cell: usize, k: usize) -> Option<usize> {
@@ -187,7 +218,12 @@ impl Lattice {
     /// Rest position (cell centre) of a cell in patch coordinates, m.
     #[inline]
     pub fn cell_centre(&self, cell: usize) -> [f64; 3] {
-        let (ix, iy, kz) = self.coords(cell);
+        self.centre(self.coords(cell))
+    }
+
+    /// Rest position of the cell at (ix, iy, kz) in patch coordinates, m.
+    #[inline]
+    pub fn centre(&self, (ix, iy, kz): (usize, usize, usize)) -> [f64; 3] {
         let h = self.h;
         [
             (ix as f64 + 0.5) * h,

@@ -535,30 +535,7 @@ impl Simulation {
         let vol_l = l.h.powi(3) * 1000.0;
         let rust = MaterialId::Rust as u8;
         let ice = MaterialId::Ice as u8;
-        let f = |i: usize| -> MechanicsSummary {
-            let mut m = MechanicsSummary::default();
-            if v.flags[i] & FALLEN != 0 {
-                return m;
-            }
-            if v.material[i] == rust {
-                m.rust_volume_l = v.growth[i] as f64 * vol_l;
-                if v.flags[i] & crate::voxel::EXPOSED != 0 {
-                    m.rust_exposed_voxels = 1;
-                }
-            } else if v.material[i] == ice {
-                m.ice_volume_l = v.growth[i] as f64 * vol_l;
-            }
-            if v.flags[i] & crate::voxel::LOOSE != 0 {
-                m.loose_voxels = 1;
-            }
-            let c = l.cell_centre(v.cell[i] as usize);
-            let p = v.pos[i];
-            let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
-            // Squared here, the root of the largest taken at the end (the root is monotonic,
-            // so it is the largest root).
-            m.max_displacement_m = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-            m
-        };
+        let div = l.coord_div();
         let chunk = water::SUM_CHUNK;
         let n = v.len();
         let parts: Vec<Census> = self.pool.install(|| {
@@ -566,17 +543,47 @@ impl Simulation {
                 .into_par_iter()
                 .map(|c| {
                     let r = c * chunk..((c + 1) * chunk).min(n);
+                    // Intact springs in a loop of their own, which the compiler vectorises.
                     let mut out = Census {
                         held_l: water::held_in(v, &self.materials, h, r.clone()),
+                        intact_springs: v.springs[r.clone()]
+                            .iter()
+                            .map(|s| s.count_ones() as u64)
+                            .sum(),
                         ..Census::default()
                     };
+                    let m = &mut out.mech;
+                    let mut d2max = 0.0f64;
                     for i in r {
-                        if v.flags[i] & FALLEN == 0 {
-                            out.counts[v.material[i] as usize] += 1;
+                        let flags = v.flags[i];
+                        if flags & FALLEN != 0 {
+                            continue;
                         }
-                        out.intact_springs += v.springs[i].count_ones() as u64;
-                        out.mech = out.mech.add(&f(i));
+                        let mat = v.material[i];
+                        out.counts[mat as usize] += 1;
+                        if mat == rust {
+                            m.rust_volume_l += v.growth[i] as f64 * vol_l;
+                            m.rust_exposed_voxels += (flags & crate::voxel::EXPOSED != 0) as u64;
+                        } else if mat == ice {
+                            m.ice_volume_l += v.growth[i] as f64 * vol_l;
+                        }
+                        m.loose_voxels += (flags & crate::voxel::LOOSE != 0) as u64;
+                        let cell = v.cell[i];
+                        let c = l.centre(match div {
+                            Some(d) => d.coords(cell),
+                            None => l.coords(cell as usize),
+                        });
+                        let p = v.pos[i];
+                        let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
+                        // Squared here, the root of the largest taken at the end (the root is
+                        // monotonic, so it is the largest root). A comparison, not `f64::max`:
+                        // the same (a NaN is skipped either way), without the NaN handling.
+                        let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                        if d2 > d2max {
+                            d2max = d2;
+                        }
                     }
+                    m.max_displacement_m = d2max;
                     out
                 })
                 .collect()

@@ -23,7 +23,7 @@ use rayon::prelude::*;
 
 use crate::calibrate::{derive, MoistureParams, ABSORPTION_TABLE};
 use crate::error::SceneError;
-use crate::lattice::{FastDiv, Lattice, EMPTY, OFFSETS};
+use crate::lattice::{CoordDiv, Lattice, EMPTY, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::particles::{ParticleSet, ENTERED, STUCK, WALKING};
 use crate::rng::{Rng, Stream};
@@ -472,17 +472,8 @@ struct Walk<'a> {
     clear_below: usize,
     /// The walk's hop weights by material pair ([`Hops`]).
     hops: Hops,
-    /// Dividers by nx and ny for the walk's cell coordinates, where they apply (cell indices
-    /// fit 32 bits, nx, ny ≥ 2).
-    div: Option<(FastDiv, FastDiv)>,
-}
-
-/// Dividers by `lat`'s nx and ny, when every cell index fits 32 bits and both are ≥ 2.
-fn fast_div(lat: &Lattice) -> Option<(FastDiv, FastDiv)> {
-    if lat.occupancy.len() > u32::MAX as usize {
-        return None;
-    }
-    Some((FastDiv::new(lat.nx)?, FastDiv::new(lat.ny)?))
+    /// Dividers for the walk's cell coordinates, where they apply.
+    div: Option<CoordDiv>,
 }
 
 /// What a walking particle sees of a neighbour voxel, by the materials of its cell and the
@@ -649,7 +640,7 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         dt: ctx.dt,
         clear_below: clear_planes(lattice) * lattice.nx * lattice.ny,
         hops: Hops::new(&moisture.params),
-        div: fast_div(lattice),
+        div: lattice.coord_div(),
     };
     // Particles move in waves. A flight reads only the geometry, so in each wave every
     // particle in flight flies in parallel until it meets a voxel, leaves or pauses; then, in
@@ -1465,11 +1456,7 @@ fn clear_planes(lat: &Lattice) -> usize {
 fn face_neighbours(walk: &Walk, cell: usize) -> [Option<usize>; 6] {
     let lat = walk.lat;
     let (ix, iy, kz) = match walk.div {
-        Some((dx, dy)) => {
-            let (r, ix) = dx.div_rem(cell as u32);
-            let (kz, iy) = dy.div_rem(r);
-            (ix as usize, iy as usize, kz as usize)
-        }
+        Some(d) => d.coords(cell as u32),
         None => lat.coords(cell),
     };
     let (nx, plane) = (lat.nx, lat.nx * lat.ny);
@@ -2036,7 +2023,7 @@ steps = 1
             dt: 1.0,
             clear_below: clear_planes(lat) * lat.nx * lat.ny,
             hops: Hops::new(&st.moisture.params),
-            div: fast_div(lat),
+            div: lat.coord_div(),
         }
     }
 

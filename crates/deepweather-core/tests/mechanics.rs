@@ -5,7 +5,7 @@
 use deepweather_core::generator::mark_exposed;
 use deepweather_core::lattice::NEIGHBOURS;
 use deepweather_core::material::MaterialId;
-use deepweather_core::voxel::{EXPOSED, FALLEN, FIXED};
+use deepweather_core::voxel::{EXPOSED, FALLEN, FIXED, LOOSE};
 use deepweather_core::{preset, Scene, Simulation};
 
 /// A lime-plaster wall 0.15 × 0.15 × 0.08 m (h = 5 mm) with an iron pipe (outer diameter
@@ -279,6 +279,73 @@ fn exposed_flags_stay_those_of_a_full_recount() {
         "the test should exercise falls ({}) and growth into the air ({})",
         e.fallen_voxels,
         e.created_voxels
+    );
+}
+
+/// The stats row's whole-wall totals (voxels per material, water held, intact springs, rust
+/// and ice volume, loose and exposed-rust voxels, the largest displacement) are, every step of
+/// a run with rust, cracks and falls, those of a plain recount over the voxels.
+#[test]
+fn stats_row_totals_are_those_of_a_recount() {
+    let mut s = sim(
+        &pipe_scene(0.01, ""),
+        &[("simulation.time_acceleration", "4e7")],
+        0,
+    );
+    let mut seen = [false; 3];
+    for step in 0..120 {
+        wet_pipe(&mut s, 0.045, 0.105);
+        s.step();
+        let (v, l) = (&s.state.voxels, &s.state.lattice);
+        let vol_l = l.h.powi(3) * 1000.0;
+        let mut counts = std::collections::BTreeMap::<String, f64>::new();
+        let (mut held, mut rust_l, mut ice_l) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut loose, mut exposed_rust, mut d2max, mut intact) = (0.0, 0.0, 0.0f64, 0u64);
+        for i in 0..v.len() {
+            intact += v.springs[i].count_ones() as u64;
+            if v.flags[i] & FALLEN != 0 {
+                continue;
+            }
+            let m = MaterialId::ALL[v.material[i] as usize];
+            *counts.entry(format!("voxels_{}", m.name())).or_default() += 1.0;
+            held += v.saturation[i] as f64 * s.materials.get(m).theta_s * vol_l;
+            if m == MaterialId::Rust {
+                rust_l += v.growth[i] as f64 * vol_l;
+                exposed_rust += (v.flags[i] & EXPOSED != 0) as u8 as f64;
+            }
+            if m == MaterialId::Ice {
+                ice_l += v.growth[i] as f64 * vol_l;
+            }
+            loose += (v.flags[i] & LOOSE != 0) as u8 as f64;
+            let c = l.cell_centre(v.cell[i] as usize);
+            let d2: f64 = (0..3).map(|a| (v.pos[i][a] as f64 - c[a]).powi(2)).sum();
+            d2max = d2max.max(d2);
+        }
+        let close = |name: &str, want: f64| {
+            let got = stat(&s, name);
+            assert!(
+                (got - want).abs() <= 1e-12 * want.abs(),
+                "step {step}: {name} {got}, recount {want}"
+            );
+        };
+        for m in MaterialId::ALL {
+            let name = format!("voxels_{}", m.name());
+            close(&name, counts.get(&name).copied().unwrap_or(0.0));
+        }
+        close("water_held_l", held);
+        close("springs_intact", (intact / 2) as f64);
+        close("rust_volume_l", rust_l);
+        close("ice_volume_l", ice_l);
+        close("loose_voxels", loose);
+        close("rust_exposed_voxels", exposed_rust);
+        close("max_displacement_m", d2max.sqrt());
+        seen[0] |= rust_l > 0.0;
+        seen[1] |= s.state.events.fallen_voxels > 0;
+        seen[2] |= exposed_rust > 0.0;
+    }
+    assert_eq!(
+        seen, [true; 3],
+        "the run should have rust, falls and rust open to the air"
     );
 }
 
