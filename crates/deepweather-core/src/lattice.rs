@@ -269,6 +269,21 @@ mod tests {
         assert!(FastDiv::new(1).is_none() && FastDiv::new(1 << 32).is_none());
     }
 
+    /// `coord_div` gives every cell's coordinates as `coords` does, and is absent where a
+    /// divisor is 1.
+    #[test]
+    fn coordinates_by_multiplication_are_those_by_division() {
+        for (nx, ny, nz) in [(2, 2, 1), (3, 5, 7), (164, 164, 37), (17, 2, 40)] {
+            let lat = Lattice::new(nx, ny, nz, 3, 0.01);
+            let d = lat.coord_div().expect("dividers");
+            for c in 0..lat.cells() {
+                assert_eq!(d.coords(c as u32), lat.coords(c), "cell {c} of {nx}x{ny}x{nz}");
+            }
+        }
+        assert!(Lattice::new(1, 4, 4, 0, 0.01).coord_div().is_none());
+        assert!(Lattice::new(4, 1, 4, 0, 0.01).coord_div().is_none());
+    }
+
     #[test]
     fn floor_agrees_with_the_library_one() {
         let mut x = 1.0e-3f64;

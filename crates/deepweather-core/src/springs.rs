@@ -143,8 +143,13 @@ impl PairEnd {
 /// corroded rust counts as rust (docs/MODEL.md, "Corroding voxels").
 #[inline]
 pub fn mech_material(v: &VoxelSet, i: usize) -> usize {
-    let m = v.material[i];
-    if m == MaterialId::Rust as u8 && v.energy[i] > 0.0 {
+    mech_of(v.material[i], v.energy[i])
+}
+
+/// [`mech_material`] of a voxel of material code `m` and growth energy `e`.
+#[inline]
+fn mech_of(m: u8, e: f32) -> usize {
+    if m == MaterialId::Rust as u8 && e > 0.0 {
         MaterialId::Iron as usize
     } else {
         m as usize
@@ -528,25 +533,31 @@ impl Stiffness {
     }
 }
 
-/// Rebuilds the per-voxel keys (in parallel); `rigid` says which voxels a rigid brick carries.
-/// Returns whether some piece id is too large for the key, in which case piece equality is
-/// checked on the piece array itself.
-fn build_keys(
-    voxels: &VoxelSet,
-    is_rigid: impl Fn(usize) -> bool + Sync,
-    key: &mut Vec<u32>,
-) -> bool {
+/// Rebuilds the per-voxel keys (in parallel); `brick_of_piece` is [`crate::rigid::RigidSet`]'s
+/// piece → brick table (a voxel is carried by a rigid brick where its piece's entry is > 0;
+/// empty: no rigid bricks). Returns whether some piece id is too large for the key, in which
+/// case piece equality is checked on the piece array itself.
+fn build_keys(voxels: &VoxelSet, brick_of_piece: &[u32], key: &mut Vec<u32>) -> bool {
+    const CHUNK: usize = 4096;
     key.resize(voxels.len(), 0);
-    key.par_chunks_mut(4096)
-        .enumerate()
-        .map(|(c, chunk)| {
+    // Over the arrays' chunks side by side, without an index per voxel (no bounds checks).
+    key.par_chunks_mut(CHUNK)
+        .zip(voxels.flags.par_chunks(CHUNK))
+        .zip(voxels.piece.par_chunks(CHUNK))
+        .zip(voxels.material.par_chunks(CHUNK))
+        .zip(voxels.energy.par_chunks(CHUNK))
+        .map(|((((key, flags), piece), material), energy)| {
             let mut wide = false;
-            for (j, kv) in chunk.iter_mut().enumerate() {
-                let v = c * 4096 + j;
-                let f = voxels.flags[v];
-                let p = voxels.piece[v];
+            for ((((kv, &f), &p), &m), &e) in key
+                .iter_mut()
+                .zip(flags)
+                .zip(piece)
+                .zip(material)
+                .zip(energy)
+            {
                 wide |= p > KEY_PIECE_MAX;
-                *kv = mech_material(voxels, v) as u32
+                let rigid = brick_of_piece.get(p as usize).is_some_and(|&i| i > 0);
+                *kv = mech_of(m, e) as u32
                     | if f & FROST_DAMAGED != 0 { KEY_FROST } else { 0 }
                     | if f & FALLEN != 0 { KEY_GONE } else { 0 }
                     | if f & (FIXED | FALLEN) != 0 {
@@ -554,7 +565,7 @@ fn build_keys(
                     } else {
                         0
                     }
-                    | if is_rigid(v) { KEY_RIGID } else { 0 }
+                    | if rigid { KEY_RIGID } else { 0 }
                     | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT;
             }
             wide
@@ -1571,8 +1582,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // The keys are read only by the sweeps, so a step with nothing to relax (most steps of a
     // run: rain soaking in) skips their pass over every voxel.
     let mut key = std::mem::take(&mut solver.key);
-    let wide_pieces =
-        !active.is_empty() && build_keys(voxels, |v| rigid.brick_of(voxels, v).is_some(), &mut key);
+    let wide_pieces = !active.is_empty() && build_keys(voxels, &rigid.index_of_piece, &mut key);
     let mut cache = std::mem::take(&mut solver.cache);
     cache.begin(grid.len());
 
@@ -1711,17 +1721,21 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if touched.len() * TOUCHED_SCAN < n {
         touched.par_sort_unstable();
     } else {
-        touched = solver.touch[..n]
+        // Each chunk's list, then the lists in chunk order (a parallel collect of a flat map
+        // of unknown length would chain many small vectors).
+        let parts: Vec<Vec<u32>> = solver.touch[..n]
             .par_chunks(1 << 16)
             .enumerate()
-            .flat_map_iter(|(c, chunk)| {
+            .map(|(c, chunk)| {
                 chunk
                     .iter()
                     .enumerate()
                     .filter(|&(_, &t)| t == step_stamp)
-                    .map(move |(i, _)| ((c << 16) + i) as u32)
+                    .map(|(i, _)| ((c << 16) + i) as u32)
+                    .collect()
             })
             .collect();
+        touched = parts.concat();
     }
     // Velocities: the displacement over the step for updated voxels (from the start positions
     // parked in `vel`), zero for the rest. Each voxel is written once (`prev` and `touched`
