@@ -277,7 +277,11 @@ mod tests {
             let lat = Lattice::new(nx, ny, nz, 3, 0.01);
             let d = lat.coord_div().expect("dividers");
             for c in 0..lat.cells() {
-                assert_eq!(d.coords(c as u32), lat.coords(c), "cell {c} of {nx}x{ny}x{nz}");
+                assert_eq!(
+                    d.coords(c as u32),
+                    lat.coords(c),
+                    "cell {c} of {nx}x{ny}x{nz}"
+                );
             }
         }
         assert!(Lattice::new(1, 4, 4, 0, 0.01).coord_div().is_none());
