@@ -174,7 +174,8 @@ pub struct SolverState {
     /// Voxels whose forces changed outside the solver (growth, breaks, new voxels); they and
     /// their neighbours are updated next.
     pub seeds: Vec<u32>,
-    /// Voxels left unconverged at the end of the last step.
+    /// Voxels left unconverged at the end of the last step, each once, in the order the last
+    /// sweep met them.
     pub residual: Vec<u32>,
     /// Voxels updated in the current step (ascending), and where each started the step.
     pub touched: Vec<u32>,
@@ -1705,8 +1706,8 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     if active.is_empty() {
         residual.clear();
     }
-    residual.par_sort_unstable();
-    residual.dedup();
+    // In the order the last sweep met them (the same on any thread count), not sorted: they
+    // only mark the cells of the next step's first sweep, and marks commute.
     solver.residual = residual;
     solver.last_sweeps = sweeps;
     solver.last_updates = updates;
