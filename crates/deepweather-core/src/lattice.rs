@@ -187,6 +187,15 @@ impl Lattice {
         })
     }
 
+    /// (ix, iy, kz) of `cell`, by `div` ([`Lattice::coord_div`]) where it applies.
+    #[inline]
+    pub fn coords_by(&self, div: Option<CoordDiv>, cell: usize) -> (usize, usize, usize) {
+        match div {
+            Some(d) => d.coords(cell as u32),
+            None => self.coords(cell),
+        }
+    }
+
     /// The neighbour of `cell` in direction `k`, if inside the lattice.
     #[inline]
     pub fn neighbour(&self, cell: usize, k: usize) -> Option<usize> {

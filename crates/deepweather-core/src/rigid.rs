@@ -174,8 +174,13 @@ impl RigidSet {
     /// The rigid brick voxel `v` belongs to, if any.
     #[inline]
     pub fn brick_of(&self, voxels: &VoxelSet, v: usize) -> Option<usize> {
-        let p = voxels.piece[v] as usize;
-        match self.index_of_piece.get(p) {
+        self.brick_of_piece(voxels.piece[v])
+    }
+
+    /// The rigid brick of piece `p`, if any.
+    #[inline]
+    pub fn brick_of_piece(&self, p: u32) -> Option<usize> {
+        match self.index_of_piece.get(p as usize) {
             Some(&i) if i > 0 => Some(i as usize - 1),
             _ => None,
         }

@@ -568,11 +568,7 @@ impl Simulation {
                             m.ice_volume_l += v.growth[i] as f64 * vol_l;
                         }
                         m.loose_voxels += (flags & crate::voxel::LOOSE != 0) as u64;
-                        let cell = v.cell[i];
-                        let c = l.centre(match div {
-                            Some(d) => d.coords(cell),
-                            None => l.coords(cell as usize),
-                        });
+                        let c = l.centre(l.coords_by(div, v.cell[i] as usize));
                         let p = v.pos[i];
                         let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
                         // Squared here, the root of the largest taken at the end (the root is

@@ -534,11 +534,10 @@ impl Stiffness {
     }
 }
 
-/// Rebuilds the per-voxel keys (in parallel); `brick_of_piece` is [`crate::rigid::RigidSet`]'s
-/// piece → brick table (a voxel is carried by a rigid brick where its piece's entry is > 0;
-/// empty: no rigid bricks). Returns whether some piece id is too large for the key, in which
-/// case piece equality is checked on the piece array itself.
-fn build_keys(voxels: &VoxelSet, brick_of_piece: &[u32], key: &mut Vec<u32>) -> bool {
+/// Rebuilds the per-voxel keys (in parallel); `rigid` says which pieces rigid bricks are.
+/// Returns whether some piece id is too large for the key, in which case piece equality is
+/// checked on the piece array itself.
+fn build_keys(voxels: &VoxelSet, rigid: &crate::rigid::RigidSet, key: &mut Vec<u32>) -> bool {
     const CHUNK: usize = 4096;
     key.resize(voxels.len(), 0);
     // Over the arrays' chunks side by side, without an index per voxel (no bounds checks).
@@ -557,7 +556,6 @@ fn build_keys(voxels: &VoxelSet, brick_of_piece: &[u32], key: &mut Vec<u32>) -> 
                 .zip(energy)
             {
                 wide |= p > KEY_PIECE_MAX;
-                let rigid = brick_of_piece.get(p as usize).is_some_and(|&i| i > 0);
                 *kv = mech_of(m, e) as u32
                     | if f & FROST_DAMAGED != 0 { KEY_FROST } else { 0 }
                     | if f & FALLEN != 0 { KEY_GONE } else { 0 }
@@ -566,7 +564,11 @@ fn build_keys(voxels: &VoxelSet, brick_of_piece: &[u32], key: &mut Vec<u32>) -> 
                     } else {
                         0
                     }
-                    | if rigid { KEY_RIGID } else { 0 }
+                    | if rigid.brick_of_piece(p).is_some() {
+                        KEY_RIGID
+                    } else {
+                        0
+                    }
                     | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT;
             }
             wide
@@ -1583,7 +1585,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // The keys are read only by the sweeps, so a step with nothing to relax (most steps of a
     // run: rain soaking in) skips their pass over every voxel.
     let mut key = std::mem::take(&mut solver.key);
-    let wide_pieces = !active.is_empty() && build_keys(voxels, &rigid.index_of_piece, &mut key);
+    let wide_pieces = !active.is_empty() && build_keys(voxels, rigid, &mut key);
     let mut cache = std::mem::take(&mut solver.cache);
     cache.begin(grid.len());
 

@@ -1455,10 +1455,7 @@ fn clear_planes(lat: &Lattice) -> usize {
 #[inline]
 fn face_neighbours(walk: &Walk, cell: usize) -> [Option<usize>; 6] {
     let lat = walk.lat;
-    let (ix, iy, kz) = match walk.div {
-        Some(d) => d.coords(cell as u32),
-        None => lat.coords(cell),
-    };
+    let (ix, iy, kz) = lat.coords_by(walk.div, cell);
     let (nx, plane) = (lat.nx, lat.nx * lat.ny);
     [
         (ix + 1 < lat.nx).then(|| cell + 1),
