@@ -1,7 +1,7 @@
 """Fields for ParaView: ``fields/NNNNNN.vti`` is VTK XML ImageData that VTK reads back, one
 cell per lattice cell, with the state of the voxel homed there."""
 
-from types import SimpleNamespace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ import pytest
 vtk = pytest.importorskip("vtk")
 
 import deepweather as dw  # noqa: E402
-from deepweather import _core, fields, meshes  # noqa: E402
+from deepweather import _core, fields  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -53,23 +53,61 @@ def test_fields_hold_the_voxel_state(sim, tmp_path):
     assert f.step == 0 and f.h == pytest.approx(sim.scene.h)
 
 
-def test_damage_is_the_broken_fraction_of_possible_springs():
-    """Two voxels side by side along x share one spring (bit 0 of the first, bit 1 of the
-    second); with it broken in both masks each has lost 1 of its 1 possible springs, and a
-    third voxel further away with no neighbours has damage 0."""
-    offsets = _core.neighbour_offsets()
-    assert offsets[0] == [1, 0, 0] and offsets[1] == [-1, 0, 0]
-    fake = SimpleNamespace(
-        cells=np.array([[1, 1, 1], [2, 1, 1], [5, 5, 5]], np.uint32),
-        fallen=np.zeros(3, bool),
-        spring_masks=np.array([0, 0, 0], np.uint32),
-    )
-    grid = meshes.VoxelGrid(0.01, 0, np.full((8, 8, 8), -1, np.int16), np.zeros((8, 8, 8, 3), np.float32), np.zeros((8, 8, 8), np.float32))
-    d = fields.damage(fake, grid)
-    assert d[1, 1, 1] == 1.0 and d[2, 1, 1] == 1.0 and d[5, 5, 5] == 0.0
-    fake.spring_masks = np.array([1 << 0, 1 << 1, 0], np.uint32)
-    d = fields.damage(fake, grid)
-    assert d.max() == 0.0
+def _recount(sim) -> dict[str, np.ndarray]:
+    """The fields by numpy, voxel by voxel (``[ix, iy, kz]``): the core's ``cell_fields``
+    must give these, bit for bit."""
+    nx, ny, nz, margin = sim.lattice_dims
+    shape = (nx, ny, nz + margin)
+    h = sim.scene.h
+    cells = sim.cells.astype(np.int64)
+    keep = ~sim.fallen
+    c = cells[keep]
+    ix, iy, kz = c.T
+    material = np.full(shape, -1, np.int16)
+    material[ix, iy, kz] = sim.materials[keep]
+    centre = (c + 0.5) * h
+    centre[:, 2] -= margin * h
+    displacement = np.zeros(shape + (3,), np.float32)
+    displacement[ix, iy, kz] = sim.positions[keep] - centre.astype(np.float32)
+    saturation = np.zeros(shape, np.float32)
+    saturation[ix, iy, kz] = sim.saturation[keep]
+    # Damage: of the 18 neighbour cells that are some voxel's home (fallen voxels included),
+    # the share whose spring bit is cleared. A padded flat grid keeps every index in range.
+    px, py, pz = shape[0] + 2, shape[1] + 2, shape[2] + 2
+    flat = lambda q: (q[:, 0] + 1) * py * pz + (q[:, 1] + 1) * pz + (q[:, 2] + 1)  # noqa: E731
+    homed = np.zeros(px * py * pz, bool)
+    homed[flat(cells)] = True
+    idx = flat(c)
+    masks = sim.spring_masks[keep]
+    possible = np.zeros(len(c), np.uint8)
+    broken = np.zeros(len(c), np.uint8)
+    for k, (dx, dy, dz) in enumerate(_core.neighbour_offsets()):
+        has = homed[idx + (dx * py * pz + dy * pz + dz)]
+        possible += has
+        broken += has & ((masks >> np.uint32(k)) & 1 == 0)
+    damage = np.zeros(shape, np.float32)
+    damage[ix, iy, kz] = broken / np.maximum(possible, 1)
+    magnitude = np.linalg.norm(displacement, axis=-1).astype(np.float32)
+    return {"material": material, "displacement": displacement, "saturation": saturation, "damage": damage,
+            "displacement_magnitude": magnitude}
+
+
+def test_fields_are_a_recount_of_a_cracked_wall_with_fallen_pieces():
+    """After a wet pipe has cracked its cover and pushed pieces off (tests/fall_scene.toml),
+    every cell array is the numpy recount's: fallen voxels' cells empty, their homes still
+    counted for their neighbours' damage."""
+    sim = dw.Simulation(dw.Scene.from_toml(Path(__file__).parent / "fall_scene.toml"))
+    sim.step(60)
+    assert sim.fallen.any(), "the cover should have fallen"
+    _, arrays = fields.field_arrays(sim)
+    want = _recount(sim)
+    assert set(arrays) == set(want) == set(fields.ARRAYS)
+    for name, a in want.items():
+        assert arrays[name].shape == a.shape and arrays[name].dtype == a.dtype, name
+        np.testing.assert_array_equal(arrays[name], a, err_msg=name)
+    damage = arrays["damage"]
+    assert 0.0 < damage.max() <= 1.0 and (damage[arrays["material"] < 0] == 0).all()
+    assert (arrays["material"][tuple(sim.cells[sim.fallen].T)] == -1).all()
 
 
 def test_run_writes_a_vti_per_snapshot(outputs_run):

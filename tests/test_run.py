@@ -40,6 +40,12 @@ def test_run_writes_documented_outputs(small_run):
     assert summary["steps"] == 20
     assert summary["digest"] == stdout.strip().splitlines()[-1]
     assert "results in" in stdout
+    # The work around the steps is timed apart from them, and all of it lies within the run.
+    around = summary["outputs_s"]
+    assert set(around) == {"stats_rows", "snapshots", "fallen_pieces", "checkpoints"}
+    assert around["snapshots"] > 0 and around["checkpoints"] > 0 and around["stats_rows"] > 0
+    steps_s = summary["steps"] / summary["steps_per_s"]
+    assert steps_s + sum(around.values()) <= summary["wall_s"]
 
 
 def test_resolved_scene_reproduces_the_run(small_run, tmp_path):

@@ -53,13 +53,19 @@ class MeshOptions:
 @dataclass
 class VoxelGrid:
     """The wall's voxels splatted onto the lattice: material code per cell (−1 = empty) and
-    displacement from the home cell centre, m (patch axes), for the voxels still in the wall."""
+    displacement from the home cell centre, m (patch axes), for the voxels still in the wall.
+    Arrays are indexed ``[ix, iy, kz]``."""
 
     h: float
     margin: int
     material: np.ndarray  # (nx, ny, nk) int16
     displacement: np.ndarray  # (nx, ny, nk, 3) float32
     saturation: np.ndarray  # (nx, ny, nk) float32
+    damage: np.ndarray | None = None
+    """(nx, ny, nk) float32: broken fraction of each voxel's possible springs (``fields.py``);
+    ``None`` where not worked out."""
+    displacement_magnitude: np.ndarray | None = None
+    """(nx, ny, nk) float32, m; ``None`` where not worked out."""
 
     def centre(self, index: np.ndarray) -> np.ndarray:
         """Patch coordinates (m) of (fractional) cell indices (…, 3) = (ix, iy, kz)."""
@@ -69,23 +75,12 @@ class VoxelGrid:
 
 
 def voxel_grid(sim) -> VoxelGrid:
-    """Splats the voxels of ``sim`` that are still in the wall onto its lattice."""
-    nx, ny, nz, margin = sim.lattice_dims
-    h = sim.scene.h
-    shape = (nx, ny, nz + margin)
-    cells = sim.cells.astype(np.int64)
-    keep = ~sim.fallen
-    cells = cells[keep]
-    material = np.full(shape, -1, np.int16)
-    displacement = np.zeros(shape + (3,), np.float32)
-    saturation = np.zeros(shape, np.float32)
-    grid = VoxelGrid(h, margin, material, displacement, saturation)
-    if len(cells):
-        ix, iy, kz = cells.T
-        material[ix, iy, kz] = sim.materials[keep]
-        displacement[ix, iy, kz] = sim.positions[keep] - grid.centre(cells).astype(np.float32)
-        saturation[ix, iy, kz] = sim.saturation[keep]
-    return grid
+    """Splats the voxels of ``sim`` that are still in the wall onto its lattice (the core's
+    ``cell_fields``, in one parallel pass; damage and displacement magnitude included)."""
+    _, _, _, margin = sim.lattice_dims
+    # The core's arrays are in lattice order (x fastest): their transposes are [ix, iy, kz].
+    f = {k: np.moveaxis(v, (0, 1, 2), (2, 1, 0)) for k, v in sim._core.cell_fields().items()}
+    return VoxelGrid(sim.scene.h, margin, f["material"], f["displacement"], f["saturation"], f["damage"], f["displacement_magnitude"])
 
 
 def fallen_grid(sim) -> VoxelGrid | None:
@@ -190,9 +185,10 @@ def write_glb(meshes: dict, path: str | Path) -> Path:
     return path
 
 
-def export_smooth_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path:
-    """The smoothed mesh of ``sim``'s current state as a GLB file."""
-    return write_glb(smooth_meshes(voxel_grid(sim), options), path)
+def export_smooth_glb(sim, path: str | Path, options: MeshOptions = MeshOptions(), grid: VoxelGrid | None = None) -> Path:
+    """The smoothed mesh of ``sim``'s current state (``grid``: its :func:`voxel_grid`, if
+    already made) as a GLB file."""
+    return write_glb(smooth_meshes(grid if grid is not None else voxel_grid(sim), options), path)
 
 
 def export_fallen_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path | None:

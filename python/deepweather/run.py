@@ -12,7 +12,9 @@ Layout of ``DIR``:
 - ``checkpoint.ckpt`` — the last checkpoint (every ``simulation.checkpoint_every`` steps, on
   interrupt and at the end; never of a state in which a non-finite value was caught);
 - ``fallen/piece_NNNN.glb`` — each fallen piece where it fell from, written in the step it fell;
-- ``summary.json`` — totals and timings of the run, and each fallen piece's step, time and file.
+- ``summary.json`` — totals and timings of the run (the stages' seconds in ``stage_s``, the
+  work around the steps, i.e. the stats rows, snapshots, fallen pieces' files and
+  checkpoints, in ``outputs_s``), and each fallen piece's step, time and file.
 - ``animation.glb``, ``animation.usdc`` — with ``simulation.animate_falls``: the run as one
   animation, wall snapshots and falling pieces (``animation.py``).
 
@@ -106,6 +108,17 @@ def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None =
         if _atomic(path, write):
             written.append(str(path.relative_to(out)))
 
+    grid = None
+
+    def voxel_grid():
+        """The smoothed meshes' and the fields' splat of the voxels, made once."""
+        nonlocal grid
+        if grid is None:
+            from deepweather import meshes
+
+            grid = meshes.voxel_grid(sim)
+        return grid
+
     put(frame_path(out, k), sim.export_glb)
     if hasattr(sim._core, "export_cracks_ply"):
         put(frame_path(out, k, ".cracks.ply"), lambda p: sim._core.export_cracks_ply(os.fspath(p)))
@@ -117,7 +130,7 @@ def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None =
             outputs.skipped["smooth"] = f"needs {', '.join(missing)}: pip install 'deepweather[outputs]'"
         else:
             opts = outputs.mesh or meshes.MeshOptions()
-            put(frame_path(out, k, ".smooth.glb"), lambda p: meshes.export_smooth_glb(sim, p, opts))
+            put(frame_path(out, k, ".smooth.glb"), lambda p: meshes.export_smooth_glb(sim, p, opts, voxel_grid()))
             put(frame_path(out, k, ".fallen.glb"), lambda p: bool(meshes.export_fallen_glb(sim, p, opts)))
     if outputs.fields:
         import importlib.util
@@ -128,7 +141,7 @@ def write_snapshot(sim: Simulation, out: Path, outputs: SnapshotOutputs | None =
             from deepweather.fields import write_vti
 
             (out / "fields").mkdir(exist_ok=True)
-            put(out / "fields" / f"{k:06d}.vti", lambda p: write_vti(sim, p))
+            put(out / "fields" / f"{k:06d}.vti", lambda p: write_vti(sim, p, voxel_grid()))
     return written
 
 
@@ -274,6 +287,13 @@ def _drive(
             pass
     t_start = time.perf_counter()
     step_ms: list[float] = []
+    # Wall-clock seconds of the work around the steps (summary.json's `outputs_s`).
+    around = dict.fromkeys(("stats_rows", "snapshots", "fallen_pieces", "checkpoints"), 0.0)
+
+    def timed(key: str, since: float) -> float:
+        now = time.perf_counter()
+        around[key] += now - since
+        return now
     start_step = sim.step_index
     # Pieces that fell before the checkpoint were written by the run that made it.
     pieces_written = int(sim.stats()["fallen_pieces"])
@@ -301,25 +321,32 @@ def _drive(
                         writer.writerow(_fmt(sim.stats().values()))
                         f.flush()
                         raise _stopped(e, out, saved, ckpt_every) from None
-                    step_ms.append((time.perf_counter() - t0) * 1000.0)
+                    t1 = time.perf_counter()
+                    step_ms.append((t1 - t0) * 1000.0)
                     row = sim.stats()
                     writer.writerow(_fmt(row.values()))
+                    t = timed("stats_rows", t1)
                     if int(row["fallen_pieces"]) > pieces_written:
                         pieces_written = write_fallen_pieces(sim, out, pieces_written, int(row["fallen_pieces"]), outputs)
+                        t = timed("fallen_pieces", t)
                     k = sim.step_index
                     if k % every == 0 or k == total:
                         frames += write_snapshot(sim, out, outputs)
+                        t = timed("snapshots", t)
                     if ckpt_every and k % ckpt_every == 0:
                         f.flush()
                         sim.save_checkpoint(out / CHECKPOINT)
                         saved = k
+                        timed("checkpoints", t)
                     now = time.perf_counter()
                     if now - t_last > 0.2 or k == total:
                         done = k - start_step
                         bar.update(task, completed=k, rate=f"{done / max(now - t_start, 1e-9):,.0f} steps/s")
                         t_last = now
             f.flush()
+        t = time.perf_counter()
         sim.save_checkpoint(out / CHECKPOINT)
+        timed("checkpoints", t)
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
@@ -346,6 +373,7 @@ def _drive(
         "steps_per_s": len(step_ms) / max(sum(step_ms) / 1000.0, 1e-9) if step_ms else None,
         "median_step_ms": sorted(step_ms)[len(step_ms) // 2] if step_ms else None,
         "stage_s": sim.stage_seconds(),
+        "outputs_s": around,
         "final": final,
         "frames": frames,
         "outputs_skipped": outputs.skipped,

@@ -41,6 +41,7 @@ pub mod expansion;
 pub mod fall_dynamics;
 pub mod falling;
 pub mod fasthash;
+pub mod fields;
 pub mod generator;
 pub mod growth;
 pub mod lattice;

@@ -640,6 +640,13 @@ impl Simulation {
         )
     }
 
+    /// The per-cell fields of the wall as it is now ([`crate::fields::cell_fields`]), worked
+    /// out in the simulation's thread pool.
+    pub fn cell_fields(&self) -> crate::fields::CellFields {
+        self.pool
+            .install(|| crate::fields::cell_fields(&self.state.lattice, &self.state.voxels))
+    }
+
     /// Writes the cracks as polylines in ASCII PLY (see [`crate::cracks::write_cracks_ply`]).
     pub fn export_cracks_ply(&self, path: &std::path::Path) -> Result<(), crate::OutputError> {
         crate::cracks::write_cracks_ply(path, &self.state.cracks)

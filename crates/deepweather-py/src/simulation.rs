@@ -462,6 +462,36 @@ impl PySimulation {
         PyArray1::from_vec(py, flat).reshape([self.inner.state.voxels.len(), 3])
     }
 
+    /// The wall's voxels on their home cells, for the fields file and the smoothed meshes
+    /// (`deepweather_core::fields`): a dict of `material` (int16, −1 = empty or fallen),
+    /// `displacement` (float32 × 3, m, from the home cell's centre),
+    /// `displacement_magnitude`, `saturation` and `damage` (float32), each of shape
+    /// (nk, ny, nx[, 3]) in lattice order (x fastest).
+    fn cell_fields<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let sim = &self.inner;
+        let f = py.allow_threads(|| sim.cell_fields());
+        let l = &sim.state.lattice;
+        let shape = [l.nk(), l.ny, l.nx];
+        let flat: Vec<f32> = f.displacement.iter().flatten().copied().collect();
+        let d = PyDict::new(py);
+        d.set_item(
+            "material",
+            PyArray1::from_vec(py, f.material).reshape(shape)?,
+        )?;
+        d.set_item(
+            "displacement",
+            PyArray1::from_vec(py, flat).reshape([shape[0], shape[1], shape[2], 3])?,
+        )?;
+        for (name, v) in [
+            ("displacement_magnitude", f.displacement_magnitude),
+            ("saturation", f.saturation),
+            ("damage", f.damage),
+        ] {
+            d.set_item(name, PyArray1::from_vec(py, v).reshape(shape)?)?;
+        }
+        Ok(d)
+    }
+
     /// Intact-spring mask per voxel over the 18 lattice neighbours.
     #[getter]
     fn spring_masks<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u32>> {
