@@ -119,13 +119,15 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
         if code < 0 or MATERIALS[code] in SKIPPED_MATERIALS:
             continue
         occ = grid.material == code
-        lo = np.maximum(np.argwhere(occ).min(0) - 1, 0)
-        hi = np.argwhere(occ).max(0) + 2
+        at = np.argwhere(occ)
+        lo = np.maximum(at.min(0) - 1, 0)
+        hi = at.max(0) + 2
         sub = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         vol = np.pad(sub, 1).astype(np.float32)  # one empty cell all round: closed surfaces
         if min(vol.shape) < 2:
             continue
-        if options.engine == "core" and options.step == 1:
+        core = options.engine == "core" and options.step == 1
+        if core:
             verts, faces = _core.marching_cubes(np.ascontiguousarray(vol), 0.5)
             verts, faces = verts.astype(np.float64), faces.astype(np.int64)
         else:
@@ -135,11 +137,18 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
         # Vertex displacement: the mean displacement of the occupied cells around each
         # vertex (trilinear, weighted by occupancy); on a binary grid at level ½ each vertex
         # sits midway between one occupied and one empty cell and gets that cell's value.
-        disp = np.pad(grid.displacement[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], ((1, 1), (1, 1), (1, 1), (0, 0)))
-        coords = verts.T
-        w = ndimage.map_coordinates(vol, coords, order=1, mode="nearest")
-        d = np.stack([ndimage.map_coordinates(disp[..., k] * vol, coords, order=1, mode="nearest") for k in range(3)], 1)
-        d /= np.maximum(w, 1e-6)[:, None]
+        if core:
+            # The core's vertices lie exactly there (t = ½ on each edge): that cell's value
+            # read directly, the bits the interpolation gives.
+            below, above = np.floor(verts).astype(np.intp), np.ceil(verts).astype(np.intp)
+            cell = np.where((vol[tuple(below.T)] > 0)[:, None], below, above) + lo - 1
+            d = grid.displacement[tuple(cell.T)]
+        else:
+            disp = np.pad(grid.displacement[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], ((1, 1), (1, 1), (1, 1), (0, 0)))
+            coords = verts.T
+            w = ndimage.map_coordinates(vol, coords, order=1, mode="nearest")
+            d = np.stack([ndimage.map_coordinates(disp[..., k] * vol, coords, order=1, mode="nearest") for k in range(3)], 1)
+            d /= np.maximum(w, 1e-6)[:, None]
         p = grid.centre(verts + lo - 1) + d
         p[:, 2] = -p[:, 2]  # patch → glTF axes
         mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
