@@ -1050,20 +1050,27 @@ impl Kernel<'_> {
         let mut out = BlockOut::default();
         #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut pre = buf.pre.take();
-        const ROWS: usize = BLOCK / 2;
-        // The kernels' results for the rows of a plane; only the lanes of cells being moved
-        // are read, and those are written for every plane.
+        // The rows of a colour: BLOCK / 2 per plane, in BLOCK / 2 planes.
+        const ROWS: usize = BLOCK / 2 * (BLOCK / 2);
+        // Rows per kernel call: two 4-lane rows per AVX2 vector, one vector at a time with
+        // `PAIRS` = 1; four rows otherwise (two vectors, or four SSE2 rows).
+        let group = if WIDE && PAIRS == 1 { 2 } else { 4 };
+        // The kernels' results for the rows of a colour; only the lanes of cells being moved
+        // are read, and those are written for every row.
         let mut res = [Lanes::default(); ROWS];
         for colour in 0..8 {
             let cx = colour & 1;
             // The x parity of the colour's cells: local lx = 1 + cx + 2·lane.
             let par = (1 + cx) & 1;
             let lanes_in_row = (x1 - x0 - cx).div_ceil(2);
+            // The rows of this colour with cells to move, plane by plane: their plane, row,
+            // first cell (local index), which of their four cells the solver moves, and
+            // their row slot. No two cells of a colour are neighbours, so the kernel may
+            // take its rows in any grouping (the same bits): rows of different planes share
+            // vectors, and the results are written back afterwards in this order.
+            let mut rows = [(0usize, 0usize, 0usize, 0u32, 0usize); ROWS];
+            let mut nrows = 0;
             for kz in (z0 + ((colour >> 2) & 1)..z1).step_by(2) {
-                // The rows of this colour in this plane, their first cell (local index) and
-                // which of their four cells the solver moves.
-                let mut rows = [(0usize, 0usize, 0u32, 0usize); ROWS];
-                let mut nrows = 0;
                 for iy in (y0 + ((colour >> 1) & 1)..y1).step_by(2) {
                     let base = local_index(1 + cx, iy - y0 + 1, kz - z0 + 1);
                     let shift = BLOCK * (iy - y0) + cx;
@@ -1077,147 +1084,127 @@ impl Kernel<'_> {
                         r &= r - 1;
                     }
                     if movable != 0 {
-                        rows[nrows] = (iy, base, movable, row_slot(cx, iy - y0, kz - z0));
+                        rows[nrows] = (kz, iy, base, movable, row_slot(cx, iy - y0, kz - z0));
                         nrows += 1;
                     }
                 }
-                if nrows == 0 {
-                    continue;
+            }
+            if nrows == 0 {
+                continue;
+            }
+            // A colour with a single cell to move is cheaper one cell at a time than as
+            // vectors of four lanes (the same bits either way).
+            let lone = rows[..nrows].iter().map(|r| r.3.count_ones()).sum::<u32>() <= SCALAR_CELLS;
+            if simd && !lone {
+                #[cfg(target_arch = "x86_64")]
+                for (g, grouped) in rows[..nrows].chunks(group).enumerate() {
+                    // Rows past the group's repeat its first; their results are dropped.
+                    let mut bases = [grouped[0].2; 4];
+                    let mut slots = [grouped[0].4; 4];
+                    for (r, row) in grouped.iter().enumerate() {
+                        bases[r] = row.2;
+                        slots[r] = row.4;
+                    }
+                    let bits = slots.map(|s| 1u128 << (s / 4));
+                    let res = &mut res[g * group..];
+                    // SAFETY: every base and its neighbours lie in the padded buffer,
+                    // every slot in the row slots.
+                    unsafe {
+                        let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
+                        let spairs = [[slots[0], slots[1]], [slots[2], slots[3]]];
+                        let (lo_bits, hi_bits) = (bits[0] | bits[1], bits[2] | bits[3]);
+                        let pre = &mut pre;
+                        match (WIDE, grouped.len() > 2) {
+                            (true, true) => self.relax_rows::<Avx2, 2>(
+                                buf,
+                                pre,
+                                (pairs, spairs, lo_bits | hi_bits),
+                                par,
+                                res,
+                            ),
+                            (true, false) => self.relax_rows::<Avx2, 1>(
+                                buf,
+                                pre,
+                                ([pairs[0]], [spairs[0]], lo_bits),
+                                par,
+                                res,
+                            ),
+                            (false, true) => self.relax_rows::<Sse, 4>(
+                                buf,
+                                pre,
+                                (bases, slots, lo_bits | hi_bits),
+                                par,
+                                res,
+                            ),
+                            (false, false) => self.relax_rows::<Sse, 2>(
+                                buf,
+                                pre,
+                                (pairs[0], spairs[0], lo_bits),
+                                par,
+                                res,
+                            ),
+                        }
+                    }
                 }
-                // A plane with a single cell to move is cheaper one cell at a time than as
-                // vectors of four lanes (the same bits either way).
-                let lone =
-                    rows[..nrows].iter().map(|r| r.2.count_ones()).sum::<u32>() <= SCALAR_CELLS;
-                if simd && !lone {
-                    #[cfg(target_arch = "x86_64")]
+            } else {
+                for (r, &(_, _, base, movable, _)) in rows[..nrows].iter().enumerate() {
+                    for lane in 0..4 {
+                        if movable & (1 << lane) != 0 {
+                            let (p, n, e) = self.relax(buf, base + lane, par);
+                            for (a, &q) in p.iter().enumerate() {
+                                res[r].p[a][lane] = q;
+                            }
+                            res[r].n[lane] = n;
+                            res[r].evals[lane] = e;
+                        }
+                    }
+                }
+            }
+            for (r, &(kz, iy, base, movable, _)) in rows[..nrows].iter().enumerate() {
+                let mut lanes = movable;
+                while lanes != 0 {
+                    let lane = lanes.trailing_zeros() as usize;
+                    lanes &= lanes - 1;
+                    let li = base + lane;
+                    let ix = x0 + cx + 2 * lane;
+                    let v = buf.id[li] as usize;
+                    let res = &res[r];
+                    let p = [res.p[0][lane], res.p[1][lane], res.p[2][lane]];
+                    let n = res.n[lane];
+                    out.updates += 1;
+                    out.evals += res.evals[lane] as u64;
+                    if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && n.is_finite())
                     {
-                        // Rows past `nrows` repeat the first; their results are dropped.
-                        let mut bases = [rows[0].1; ROWS];
-                        let mut slots = [rows[0].3; ROWS];
-                        for (r, row) in rows[..nrows].iter().enumerate() {
-                            bases[r] = row.1;
-                            slots[r] = row.3;
-                        }
-                        let bits = slots.map(|s| 1u128 << (s / 4));
-                        // SAFETY: every base and its neighbours lie in the padded buffer,
-                        // every slot in the row slots.
-                        unsafe {
-                            let pairs = [[bases[0], bases[1]], [bases[2], bases[3]]];
-                            let spairs = [[slots[0], slots[1]], [slots[2], slots[3]]];
-                            let (lo_bits, hi_bits) = (bits[0] | bits[1], bits[2] | bits[3]);
-                            let pre = &mut pre;
-                            match (WIDE, nrows > 2) {
-                                (true, true) if PAIRS == 1 => {
-                                    let (lo, hi) = res.split_at_mut(2);
-                                    self.relax_rows::<Avx2, 1>(
-                                        buf,
-                                        pre,
-                                        ([pairs[0]], [spairs[0]], lo_bits),
-                                        par,
-                                        lo,
-                                    );
-                                    self.relax_rows::<Avx2, 1>(
-                                        buf,
-                                        pre,
-                                        ([pairs[1]], [spairs[1]], hi_bits),
-                                        par,
-                                        hi,
-                                    );
-                                }
-                                (true, true) => self.relax_rows::<Avx2, 2>(
-                                    buf,
-                                    pre,
-                                    (pairs, spairs, lo_bits | hi_bits),
-                                    par,
-                                    &mut res,
-                                ),
-                                (true, false) => self.relax_rows::<Avx2, 1>(
-                                    buf,
-                                    pre,
-                                    ([pairs[0]], [spairs[0]], lo_bits),
-                                    par,
-                                    &mut res,
-                                ),
-                                (false, true) => self.relax_rows::<Sse, 4>(
-                                    buf,
-                                    pre,
-                                    (bases, slots, lo_bits | hi_bits),
-                                    par,
-                                    &mut res,
-                                ),
-                                (false, false) => self.relax_rows::<Sse, 2>(
-                                    buf,
-                                    pre,
-                                    (pairs[0], spairs[0], lo_bits),
-                                    par,
-                                    &mut res,
-                                ),
-                            }
-                        }
+                        out.bad.push(v as u32);
+                        continue;
                     }
-                } else {
-                    for (r, &(_, base, movable, _)) in rows[..nrows].iter().enumerate() {
-                        for lane in 0..4 {
-                            if movable & (1 << lane) != 0 {
-                                let (p, n, e) = self.relax(buf, base + lane, par);
-                                for (a, &q) in p.iter().enumerate() {
-                                    res[r].p[a][lane] = q;
-                                }
-                                res[r].n[lane] = n;
-                                res[r].evals[lane] = e;
-                            }
-                        }
+                    if n <= 0.0 {
+                        continue;
                     }
-                }
-                for (r, &(iy, base, movable, _)) in rows[..nrows].iter().enumerate() {
-                    let mut lanes = movable;
-                    while lanes != 0 {
-                        let lane = lanes.trailing_zeros() as usize;
-                        lanes &= lanes - 1;
-                        let li = base + lane;
-                        let ix = x0 + cx + 2 * lane;
-                        let v = buf.id[li] as usize;
-                        let res = &res[r];
-                        let p = [res.p[0][lane], res.p[1][lane], res.p[2][lane]];
-                        let n = res.n[lane];
-                        out.updates += 1;
-                        out.evals += res.evals[lane] as u64;
-                        if !(p[0].is_finite()
-                            && p[1].is_finite()
-                            && p[2].is_finite()
-                            && n.is_finite())
-                        {
-                            out.bad.push(v as u32);
-                            continue;
-                        }
-                        if n <= 0.0 {
-                            continue;
-                        }
-                        let old = [buf.px[li], buf.py[li], buf.pz[li]];
-                        buf.px[li] = p[0];
-                        buf.py[li] = p[1];
-                        buf.pz[li] = p[2];
-                        let bit = 1 << (ix - x0 + BLOCK * (iy - y0));
-                        let stamped = &mut buf.stamped[kz - z0];
-                        // SAFETY: voxel v is in block b: only this worker touches its
-                        // position and stamp in this pass (see [`Shared`]).
-                        unsafe {
-                            if *stamped & bit == 0 {
-                                *stamped |= bit;
-                                let t = self.touch.0.add(v);
-                                if *t != self.step_stamp {
-                                    *t = self.step_stamp;
-                                    *self.start.0.add(v) = old;
-                                    out.touched.push(v as u32);
-                                }
+                    let old = [buf.px[li], buf.py[li], buf.pz[li]];
+                    buf.px[li] = p[0];
+                    buf.py[li] = p[1];
+                    buf.pz[li] = p[2];
+                    let bit = 1 << (ix - x0 + BLOCK * (iy - y0));
+                    let stamped = &mut buf.stamped[kz - z0];
+                    // SAFETY: voxel v is in block b: only this worker touches its
+                    // position and stamp in this pass (see [`Shared`]).
+                    unsafe {
+                        if *stamped & bit == 0 {
+                            *stamped |= bit;
+                            let t = self.touch.0.add(v);
+                            if *t != self.step_stamp {
+                                *t = self.step_stamp;
+                                *self.start.0.add(v) = old;
+                                out.touched.push(v as u32);
                             }
-                            *self.pos.0.add(v) = p;
                         }
-                        if n > self.tol {
-                            out.moved[kz - z0] |= bit;
-                            if keep_moved {
-                                out.moved_ids.push(v as u32);
-                            }
+                        *self.pos.0.add(v) = p;
+                    }
+                    if n > self.tol {
+                        out.moved[kz - z0] |= bit;
+                        if keep_moved {
+                            out.moved_ids.push(v as u32);
                         }
                     }
                 }
