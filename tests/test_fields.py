@@ -9,7 +9,7 @@ import pytest
 vtk = pytest.importorskip("vtk")
 
 import deepweather as dw  # noqa: E402
-from deepweather import _core, fields  # noqa: E402
+from deepweather import _core, fields, meshes  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -115,3 +115,12 @@ def test_run_writes_a_vti_per_snapshot(outputs_run):
     assert names == ["000000.vti", "000010.vti", "000020.vti"]
     f = fields.read_vti(outputs_run / "fields" / "000020.vti")
     assert f.step == 20
+
+
+def test_fields_refuse_a_grid_without_damage(sim):
+    """A grid made otherwise than by ``voxel_grid`` (here without damage) is refused with a
+    message that says how to make one, instead of writing a file with holes."""
+    g = meshes.voxel_grid(sim)
+    bare = meshes.VoxelGrid(g.h, g.margin, g.material, g.displacement, g.saturation)
+    with pytest.raises(ValueError, match="voxel_grid"):
+        fields.field_arrays(sim, bare)

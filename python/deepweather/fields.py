@@ -30,8 +30,10 @@ ARRAYS = ("material", "saturation", "displacement", "displacement_magnitude", "d
 
 def field_arrays(sim, grid: VoxelGrid | None = None) -> tuple[VoxelGrid, dict[str, np.ndarray]]:
     """The cell arrays of :data:`ARRAYS` (indexed ``[ix, iy, kz]``) from ``grid``, the
-    :func:`~deepweather.meshes.voxel_grid` of ``sim`` (made here if not given)."""
+    :func:`~deepweather.meshes.voxel_grid` of ``sim`` as it made it (made here if not given)."""
     grid = grid if grid is not None else voxel_grid(sim)
+    if grid.damage is None or grid.displacement_magnitude is None:
+        raise ValueError("fields need a grid with damage and displacement magnitude: make it with deepweather.meshes.voxel_grid(sim)")
     arrays = {
         "material": grid.material,
         "saturation": grid.saturation,

@@ -287,7 +287,8 @@ def _drive(
             pass
     t_start = time.perf_counter()
     step_ms: list[float] = []
-    # Wall-clock seconds of the work around the steps (summary.json's `outputs_s`).
+    # Wall-clock seconds of the work around the steps (summary.json's `outputs_s`; like
+    # `wall_s`, from here on: a new run's snapshot of step 0 is written before).
     around = dict.fromkeys(("stats_rows", "snapshots", "fallen_pieces", "checkpoints"), 0.0)
 
     def timed(key: str, since: float) -> float:
@@ -344,9 +345,10 @@ def _drive(
                         bar.update(task, completed=k, rate=f"{done / max(now - t_start, 1e-9):,.0f} steps/s")
                         t_last = now
             f.flush()
-        t = time.perf_counter()
-        sim.save_checkpoint(out / CHECKPOINT)
-        timed("checkpoints", t)
+        if saved != sim.step_index:
+            t = time.perf_counter()
+            sim.save_checkpoint(out / CHECKPOINT)
+            timed("checkpoints", t)
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)

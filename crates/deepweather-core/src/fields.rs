@@ -37,6 +37,9 @@ pub struct CellFields {
 /// before, so the same bits); the damage is `broken / possible` in f64, then f32.
 pub fn cell_fields(lattice: &Lattice, voxels: &VoxelSet) -> CellFields {
     let cells = lattice.cells();
+    if cells == 0 {
+        return CellFields::default();
+    }
     let (nx, ny, nk) = (lattice.nx, lattice.ny, lattice.nk());
     let h = lattice.h;
     let margin_h = lattice.margin as f64 * h;
@@ -143,6 +146,7 @@ mod tests {
         voxels.springs[1] &= !(1 << dir([1, 0, 0]));
         voxels.flags[2] |= FALLEN;
         let f = cell_fields(&l, &voxels);
+        assert_eq!(f.material.len(), l.cells());
         let at = |ix, iy, kz| l.index(ix, iy, kz);
         assert_eq!(f.material[at(0, 1, 1)], MaterialId::Brick as i16);
         assert_eq!(
@@ -159,5 +163,8 @@ mod tests {
         assert_eq!(f.damage[at(0, 1, 1)], 0.0);
         assert_eq!(f.damage[at(1, 1, 1)], 0.5);
         assert_eq!(f.damage[at(2, 1, 1)], 0.0);
+        // An empty lattice has no cells, and no fields.
+        let empty = cell_fields(&Lattice::new(0, 0, 0, 0, 0.01), &VoxelSet::default());
+        assert_eq!(empty, CellFields::default());
     }
 }

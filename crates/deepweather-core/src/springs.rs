@@ -1028,8 +1028,8 @@ impl Kernel<'_> {
         self.sweep_block_with::<true, AVX2_PAIRS>(b, keep_moved, buf)
     }
 
-    /// The sweep; `WIDE`: compiled with AVX2 (only called where the CPU has it), with the
-    /// four rows of a plane in `PAIRS` = 2 vectors at once or in two calls of one.
+    /// The sweep; `WIDE`: compiled with AVX2 (only called where the CPU has it), with four
+    /// rows of a colour in `PAIRS` = 2 vectors at once, or two rows in one vector per call.
     #[inline(always)]
     fn sweep_block_with<const WIDE: bool, const PAIRS: usize>(
         &self,
@@ -1054,6 +1054,7 @@ impl Kernel<'_> {
         const ROWS: usize = BLOCK / 2 * (BLOCK / 2);
         // Rows per kernel call: two 4-lane rows per AVX2 vector, one vector at a time with
         // `PAIRS` = 1; four rows otherwise (two vectors, or four SSE2 rows).
+        #[cfg(target_arch = "x86_64")]
         let group = if WIDE && PAIRS == 1 { 2 } else { 4 };
         // The kernels' results for the rows of a colour; only the lanes of cells being moved
         // are read, and those are written for every row.
@@ -1329,8 +1330,8 @@ const LOCAL: usize = BLOCK + 2;
 /// the step stamps otherwise.
 const TOUCHED_SCAN: usize = 16;
 
-/// Planes of one colour with at most this many cells to move are updated with the scalar
-/// kernel rather than the vector one.
+/// The cells of a colour of a block are updated with the scalar kernel rather than the vector
+/// one when there are at most this many to move.
 const SCALAR_CELLS: u32 = 1;
 
 /// Cells of one x parity in a row of a [`Local`] buffer.
