@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use crate::lattice::{Lattice, OFFSETS};
+use crate::lattice::{Lattice, NEIGHBOURS};
 use crate::voxel::{VoxelSet, FALLEN};
 
 /// Material code of an empty cell in [`CellFields::material`].
@@ -40,7 +40,7 @@ pub fn cell_fields(lattice: &Lattice, voxels: &VoxelSet) -> CellFields {
     if cells == 0 {
         return CellFields::default();
     }
-    let (nx, ny, nk) = (lattice.nx, lattice.ny, lattice.nk());
+    let (nx, ny) = (lattice.nx, lattice.ny);
     let h = lattice.h;
     let margin_h = lattice.margin as f64 * h;
     // The cells that are some voxel's home, fallen voxels included.
@@ -94,24 +94,12 @@ pub fn cell_fields(lattice: &Lattice, voxels: &VoxelSet) -> CellFields {
                     sat[local] = voxels.saturation[v];
                     let mask = voxels.springs[v];
                     let (mut possible, mut broken) = (0u32, 0u32);
-                    for (k, [dx, dy, dz]) in OFFSETS.iter().enumerate() {
-                        let (x, y, z) = (
-                            ix as i64 + *dx as i64,
-                            iy as i64 + *dy as i64,
-                            kz as i64 + *dz as i64,
-                        );
-                        if x < 0
-                            || y < 0
-                            || z < 0
-                            || x >= nx as i64
-                            || y >= ny as i64
-                            || z >= nk as i64
-                        {
-                            continue;
-                        }
-                        if is_homed(lattice.index(x as usize, y as usize, z as usize)) {
-                            possible += 1;
-                            broken += (mask >> k & 1 == 0) as u32;
+                    for k in 0..NEIGHBOURS {
+                        if let Some(n) = lattice.neighbour_at((ix, iy, kz), k) {
+                            if is_homed(n) {
+                                possible += 1;
+                                broken += (mask >> k & 1 == 0) as u32;
+                            }
                         }
                     }
                     dmg[local] = (broken as f64 / possible.max(1) as f64) as f32;
@@ -124,6 +112,7 @@ pub fn cell_fields(lattice: &Lattice, voxels: &VoxelSet) -> CellFields {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::lattice::OFFSETS;
     use crate::material::MaterialId;
 
     /// Three voxels in a row on a 4×3×3 lattice (margin 1), springs linked: one with a broken spring, one

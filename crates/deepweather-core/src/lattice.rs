@@ -199,7 +199,12 @@ impl Lattice {
     /// The neighbour of `cell` in direction `k`, if inside the lattice.
     #[inline]
     pub fn neighbour(&self, cell: usize, k: usize) -> Option<usize> {
-        let (ix, iy, kz) = self.coords(cell);
+        self.neighbour_at(self.coords(cell), k)
+    }
+
+    /// The neighbour in direction `k` of the cell at (ix, iy, kz), if inside the lattice.
+    #[inline]
+    pub fn neighbour_at(&self, (ix, iy, kz): (usize, usize, usize), k: usize) -> Option<usize> {
         let [dx, dy, dz] = OFFSETS[k];
         let x = ix as i64 + dx as i64;
         let y = iy as i64 + dy as i64;

@@ -472,7 +472,6 @@ impl PySimulation {
         let f = py.allow_threads(|| sim.cell_fields());
         let l = &sim.state.lattice;
         let shape = [l.nk(), l.ny, l.nx];
-        let flat: Vec<f32> = f.displacement.iter().flatten().copied().collect();
         let d = PyDict::new(py);
         d.set_item(
             "material",
@@ -480,7 +479,7 @@ impl PySimulation {
         )?;
         d.set_item(
             "displacement",
-            PyArray1::from_vec(py, flat).reshape([shape[0], shape[1], shape[2], 3])?,
+            vec3(py, &f.displacement)?.reshape([shape[0], shape[1], shape[2], 3])?,
         )?;
         for (name, v) in [
             ("displacement_magnitude", f.displacement_magnitude),
