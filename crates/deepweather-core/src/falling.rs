@@ -60,6 +60,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         events,
         rigid,
         water,
+        moisture,
         ..
     } = state;
     let vol_l = lattice.h.powi(3) * 1000.0;
@@ -139,6 +140,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             lattice.occupancy[voxels.cell[vi] as usize] = EMPTY;
             emptied.push(voxels.cell[vi] as usize);
         }
+        moisture.code_log.extend_from_slice(&piece);
         events.fallen_voxels += piece.len() as u64;
         let id = pieces.fallen.len() as u32;
         pieces.fallen.push(FallenPiece {

@@ -34,6 +34,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         solver,
         reactions,
         events,
+        moisture,
         ..
     } = state;
     let vol_l = lattice.h.powi(3) * 1000.0;
@@ -115,6 +116,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             events.converted_voxels += 1;
             w
         };
+        moisture.code_log.push(child);
         voxels.growth[child as usize] = 1.0;
         voxels.energy[child as usize] = e_child;
         if product == MaterialId::Rust {

@@ -94,6 +94,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         water,
         solver,
         reactions: rs,
+        moisture,
         ..
     } = state;
     let vx = voxels;
@@ -179,6 +180,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         solver.report_nonfinite("reactions", ctx.step, v);
         vx.saturation[v as usize] = 0.0;
     }
+    moisture.code_log.extend_from_slice(&converted);
     for &v in &converted {
         let vi = v as usize;
         vx.material[vi] = MaterialId::Rust as u8;
@@ -219,6 +221,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             }
             true
         });
+        moisture.code_log.extend_from_slice(&frozen_now);
         for &v in &frozen_now {
             let vi = v as usize;
             let w = vx.saturation[vi] as f64 * theta_space;
@@ -350,6 +353,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         }
         rs.products
             .retain(|&v| vx.material[v as usize] != MaterialId::Space as u8);
+        moisture.code_log.extend_from_slice(&melted);
         rs.space.extend_from_slice(&melted);
         rs.space.sort_unstable();
     }

@@ -554,13 +554,24 @@ impl Simulation {
                     };
                     let m = &mut out.mech;
                     let mut d2max = 0.0f64;
+                    // Voxels of one material come in runs: counted per run, in a register
+                    // (a count in memory per voxel waits on the previous one's store).
+                    let (mut run_mat, mut run) = (0u8, 0u64);
+                    // The home cell's coordinates and centre, carried along a row: most
+                    // voxels' cells follow the previous one's, one step along x.
+                    let mut at: Option<(u32, usize, usize, usize)> = None;
+                    let mut c = [0.0f64; 3];
                     for i in r {
                         let flags = v.flags[i];
                         if flags & FALLEN != 0 {
                             continue;
                         }
                         let mat = v.material[i];
-                        out.counts[mat as usize] += 1;
+                        if mat != run_mat {
+                            out.counts[run_mat as usize] += run;
+                            (run_mat, run) = (mat, 0);
+                        }
+                        run += 1;
                         if mat == rust {
                             m.rust_volume_l += v.growth[i] as f64 * vol_l;
                             m.rust_exposed_voxels += (flags & crate::voxel::EXPOSED != 0) as u64;
@@ -568,7 +579,18 @@ impl Simulation {
                             m.ice_volume_l += v.growth[i] as f64 * vol_l;
                         }
                         m.loose_voxels += (flags & crate::voxel::LOOSE != 0) as u64;
-                        let c = l.centre(l.coords_by(div, v.cell[i] as usize));
+                        let cell = v.cell[i];
+                        at = match at {
+                            Some((prev, ix, iy, kz)) if cell == prev + 1 && ix + 1 < l.nx => {
+                                c[0] = l.centre((ix + 1, iy, kz))[0];
+                                Some((cell, ix + 1, iy, kz))
+                            }
+                            _ => {
+                                let (ix, iy, kz) = l.coords_by(div, cell as usize);
+                                c = l.centre((ix, iy, kz));
+                                Some((cell, ix, iy, kz))
+                            }
+                        };
                         let p = v.pos[i];
                         let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
                         // Squared here, the root of the largest taken at the end (the root is
@@ -579,6 +601,7 @@ impl Simulation {
                             d2max = d2;
                         }
                     }
+                    out.counts[run_mat as usize] += run;
                     m.max_displacement_m = d2max;
                     out
                 })
@@ -668,12 +691,13 @@ impl Simulation {
         Ok(true)
     }
 
-    /// Bytes of state per voxel, lattice included (particles and the continuum scratch of
-    /// the water stage not counted).
+    /// Bytes of state per voxel, lattice and the particles' cell codes included (particles
+    /// and the continuum scratch of the water stage not counted).
     pub fn bytes_per_voxel(&self) -> f64 {
         let sv = &self.state.solver;
         let bytes = self.state.voxels.heap_bytes()
             + self.state.lattice.occupancy.capacity() * 4
+            + self.state.moisture.cell_code_bytes()
             + 4 * (sv.rest_scale.capacity()
                 + sv.stamp.capacity()
                 + sv.touch.capacity()

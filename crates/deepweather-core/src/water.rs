@@ -189,6 +189,15 @@ pub struct MoistureState {
     ex: Vec<f64>,
     #[serde(skip)]
     cell_mat: Vec<u8>,
+    /// The particles' view of each cell ([`update_cell_codes`]), kept from stage to stage.
+    #[serde(skip)]
+    cell_code: Vec<u8>,
+    /// The voxels whose material, `FALLEN` flag or cell occupancy changed since the water
+    /// stage last updated `cell_code`: every stage that changes one pushes the voxel here
+    /// (reactions, growth, falling). A state changed from outside the stages before its
+    /// first step needs nothing: the first update builds every code.
+    #[serde(skip)]
+    pub code_log: Vec<u32>,
     #[serde(skip)]
     landing: Vec<u32>,
     #[serde(skip)]
@@ -210,6 +219,14 @@ pub struct GuessCounters {
     /// Guessed walks in which a roulette came out otherwise at the saturation an earlier
     /// particle had left: walked again.
     pub redone: u64,
+}
+
+impl MoistureState {
+    /// Bytes of the particles' cell codes, kept from step to step (one per cell once the
+    /// walk has run).
+    pub fn cell_code_bytes(&self) -> usize {
+        self.cell_code.capacity()
+    }
 }
 
 /// Rebuilds the water setup of a resumed run, keeping the state parts of `saved`.
@@ -374,7 +391,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         Transport::Particles => run_particles(state, ctx, &rain),
         Transport::Diffusion => {
             // Particles left over from a mode switch still finish their paths.
-            if !state.particles.is_empty() {
+            if state.particles.is_empty() {
+                // No walk to read the cell codes: dropped, and built again if one comes.
+                state.moisture.cell_code.clear();
+                state.moisture.code_log.clear();
+            } else {
                 run_particles(
                     state,
                     ctx,
@@ -462,7 +483,9 @@ enum Fate {
 struct Walk<'a> {
     lat: &'a Lattice,
     material: &'a [u8],
-    flags: &'a [u8],
+    /// Per cell: 0 where no voxel is in the wall (empty or fallen), else the voxel's
+    /// material + 1 ([`cell_codes`]).
+    code: &'a [u8],
     params: &'a [MoistureParams],
     tables: &'a [Vec<f32>],
     cap_l: [f64; MATERIAL_COUNT],
@@ -516,12 +539,7 @@ impl Hops {
 impl Walk<'_> {
     #[inline]
     fn voxel_at(&self, cell: usize) -> Option<usize> {
-        let w = self.lat.occupancy[cell];
-        if w == EMPTY || self.flags[w as usize] & FALLEN != 0 {
-            None
-        } else {
-            Some(w as usize)
-        }
+        (self.code[cell] != 0).then(|| self.lat.occupancy[cell] as usize)
     }
 
     /// Whether voxel `v`, at saturation `s`, absorbs a particle that draws `u` (Eq. 6).
@@ -629,10 +647,11 @@ fn run_particles(state: &mut State, ctx: &StepContext, rain: &FaceRain) {
         }
     }
 
+    update_cell_codes(lattice, voxels, moisture);
     let walk = Walk {
         lat: lattice,
         material: &voxels.material,
-        flags: &voxels.flags,
+        code: &moisture.cell_code,
         params: &moisture.params,
         tables: &moisture.tables,
         cap_l,
@@ -1105,23 +1124,21 @@ fn resume<S: Soil>(
         // Conductance of each face neighbour: open (empty) g, film g, porous harmonic mean.
         let mut cond = [0.0f64; 6];
         let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
-        let mut nbv = [usize::MAX; 6];
         let mut total = 0.0;
         let nbs = face_neighbours(walk, c);
         for k in 0..6 {
             let Some(n) = nbs[k] else {
                 continue;
             };
-            match walk.voxel_at(n) {
-                None => {
+            match walk.code[n] {
+                0 => {
                     cond[k] = g;
                     kind[k] = 1;
                 }
-                Some(w) => {
-                    let m2 = walk.material[w] as usize;
+                code => {
+                    let m2 = code as usize - 1;
                     cond[k] = walk.hops.cond[m][m2];
                     kind[k] = walk.hops.kind[m2];
-                    nbv[k] = w;
                 }
             }
             total += cond[k];
@@ -1160,14 +1177,15 @@ fn resume<S: Soil>(
                 break;
             }
             2 => {
-                if soil.soak(walk, nbv[k], &mut p.water_l, rng) {
+                let w = lat.occupancy[nbs[k].expect("film neighbour")] as usize;
+                if soil.soak(walk, w, &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
             _ => {
                 let n = nbs[k].expect("porous neighbour");
                 p.cell = n as u32;
-                if soil.soak(walk, nbv[k], &mut p.water_l, rng) {
+                if soil.soak(walk, lat.occupancy[n] as usize, &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
@@ -1437,6 +1455,67 @@ fn slide_on(walk: &Walk, p: &mut Walker, fl: &mut Flier, prev: [f64; 3]) -> Next
     p.flags |= STUCK;
     p.pos = fl.p.map(|x| x as f32);
     Next::Done(Fate::Alive)
+}
+
+/// The particles' code of a cell holding `w`: 0 where it holds no voxel or a fallen one,
+/// else the voxel's material + 1.
+#[inline]
+fn cell_code(voxels: &VoxelSet, w: u32) -> u8 {
+    if w == EMPTY || voxels.flags[w as usize] & FALLEN != 0 {
+        0
+    } else {
+        voxels.material[w as usize] + 1
+    }
+}
+
+/// Writes `code`, the particles' code ([`cell_code`]) of every cell: one byte per cell
+/// instead of the occupancy, flags and material the walk's neighbour lookups and the
+/// flights' hit tests would read.
+fn cell_codes(lat: &Lattice, voxels: &VoxelSet, code: &mut Vec<u8>) {
+    code.resize(lat.cells(), 0);
+    code.par_chunks_mut(CODE_CHUNK)
+        .zip(lat.occupancy.par_chunks(CODE_CHUNK))
+        .for_each(|(code, occ)| {
+            for (c, &w) in code.iter_mut().zip(occ) {
+                *c = cell_code(voxels, w);
+            }
+        });
+}
+
+/// Cells per task of [`cell_codes`].
+const CODE_CHUNK: usize = 1 << 16;
+
+/// Brings the particles' cell codes up to date for a water stage (which itself changes no
+/// occupancy, flag or material): the cells of the logged voxels ([`MoistureState::code_log`])
+/// again, or every cell where there are no codes yet (a new or resumed run) or the log is
+/// long. Either way each code is [`cell_code`] of its cell now.
+fn update_cell_codes(lat: &Lattice, voxels: &VoxelSet, ms: &mut MoistureState) {
+    if ms.cell_code.len() != lat.cells() || ms.code_log.len() > lat.cells() / 64 {
+        cell_codes(lat, voxels, &mut ms.cell_code);
+    } else {
+        for &v in &ms.code_log {
+            let c = voxels.cell[v as usize] as usize;
+            ms.cell_code[c] = cell_code(voxels, lat.occupancy[c]);
+        }
+    }
+    ms.code_log.clear();
+}
+
+/// The cells whose particle code, brought up to date from the log as the next water stage
+/// would, differs from the lattice now: none unless a change went unlogged. For tests.
+pub fn stale_cell_codes(state: &State) -> usize {
+    let (lat, voxels, ms) = (&state.lattice, &state.voxels, &state.moisture);
+    if ms.cell_code.len() != lat.cells() {
+        return 0;
+    }
+    let mut code = ms.cell_code.clone();
+    for &v in &ms.code_log {
+        let c = voxels.cell[v as usize] as usize;
+        code[c] = cell_code(voxels, lat.occupancy[c]);
+    }
+    (0..lat.cells())
+        .filter(|&c| code[c] != cell_code(voxels, lat.occupancy[c]))
+        .count()
 }
 
 /// How many planes of the lattice, from the front, hold no voxel.
@@ -2006,13 +2085,14 @@ steps = 1
         Simulation::new(Scene::from_toml_str(TINY, &[]).expect("scene"), 0).expect("simulation")
     }
 
-    /// The walk over `st`, each material holding `cap_l` litres.
-    fn walk_of(st: &State, cap_l: f64) -> Walk<'_> {
+    /// The walk over `st` with its cell codes `codes`, each material holding `cap_l` litres.
+    fn walk_of<'a>(st: &'a State, codes: &'a mut Vec<u8>, cap_l: f64) -> Walk<'a> {
+        cell_codes(&st.lattice, &st.voxels, codes);
         let lat = &st.lattice;
         Walk {
             lat,
             material: &st.voxels.material,
-            flags: &st.voxels.flags,
+            code: codes,
             params: &st.moisture.params,
             tables: &st.moisture.tables,
             cap_l: [cap_l; MATERIAL_COUNT],
@@ -2032,7 +2112,8 @@ steps = 1
         let mut sim = tiny();
         let st = &mut sim.state;
         let mut sat = st.voxels.saturation.clone();
-        let walk = walk_of(st, 1e-3);
+        let mut codes = Vec::new();
+        let walk = walk_of(st, &mut codes, 1e-3);
         let porous: Vec<usize> = (0..sat.len())
             .filter(|&v| walk.params[walk.material[v] as usize].porous)
             .take(2)
@@ -2115,7 +2196,8 @@ steps = 1
                 lat.occupancy[c] = EMPTY;
             }
         }
-        let walk = walk_of(st, 0.0);
+        let mut codes = Vec::new();
+        let walk = walk_of(st, &mut codes, 0.0);
         let lat = walk.lat;
         let ext = [
             lat.nx as f64 * lat.h,

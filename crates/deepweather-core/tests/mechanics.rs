@@ -6,6 +6,7 @@ use deepweather_core::generator::mark_exposed;
 use deepweather_core::lattice::NEIGHBOURS;
 use deepweather_core::material::MaterialId;
 use deepweather_core::voxel::{EXPOSED, FALLEN, FIXED, LOOSE};
+use deepweather_core::water::stale_cell_codes;
 use deepweather_core::{preset, Scene, Simulation};
 
 /// A lime-plaster wall 0.15 × 0.15 × 0.08 m (h = 5 mm) with an iron pipe (outer diameter
@@ -125,6 +126,8 @@ fn rusting_pipe_behind_plaster_bulges_cracks_falls_and_exposes_rust() {
     for step in 0..220 {
         wet_pipe(&mut s, 0.045, 0.105);
         s.step();
+        // The walk's cell codes follow the rust, the growth and the falls.
+        assert_eq!(stale_cell_codes(&s.state), 0, "step {step}");
         // Bulge: outward (−z) displacement of plaster voxels of the exterior layer over the pipe.
         let v = &s.state.voxels;
         for i in 0..v.len() {
@@ -751,6 +754,7 @@ ice_lens_rate_per_h = 30.0
     }
     for _ in 0..150 {
         s.step();
+        assert_eq!(stale_cell_codes(&s.state), 0, "step {}", s.step_index);
         if stat(&s, "fallen_voxels") > 100.0 {
             break;
         }
@@ -781,6 +785,91 @@ ice_lens_rate_per_h = 30.0
         fallen_of(MaterialId::LimePlaster)
     );
     assert_eq!(fallen_of(MaterialId::Brick), 0, "bricks stay");
+}
+
+/// The water stage keeps a code per cell for its particles (whether a voxel is there, and
+/// its material) and updates it from a log that every stage changing a material, the
+/// `FALLEN` flag or a cell's occupancy writes. Through a frost that freezes a wet cavity,
+/// frost-damages the render and then thaws under rain that the particles carry into the
+/// wall, the codes are after every step those of a recount, and an unlogged change shows.
+#[test]
+fn walk_cell_codes_follow_freezing_and_thawing() {
+    let text = r#"
+[patch]
+size = [0.1, 0.1, 0.06]
+h = 0.005
+air_margin = 0.02
+
+[[layers]]
+material = "lime_plaster"
+thickness = 0.015
+
+[[layers]]
+material = "brick"
+thickness = 0.045
+
+[[inserts]]
+kind = "cavity"
+min = [0.02, 0.02, 0.015]
+max = [0.08, 0.08, 0.02]
+
+[[climate.phases]]
+duration_h = 0.5
+rain_mm_h = 0.0
+temperature_c = -5.0
+
+[[climate.phases]]
+duration_h = 0.5
+rain_mm_h = 20.0
+temperature_c = 10.0
+
+[rain]
+particles_per_s = 2.0
+
+[simulation]
+dt = 60.0
+
+[mechanics]
+ice_lens_rate_per_h = 30.0
+"#;
+    let mut s = sim(text, &[], 0);
+    let v = &mut s.state.voxels;
+    for i in 0..v.len() {
+        v.saturation[i] = match MaterialId::from_u8(v.material[i]).unwrap() {
+            MaterialId::Space => 1.0,
+            MaterialId::LimePlaster => 0.95,
+            _ => 0.0,
+        };
+    }
+    let ice = |s: &Simulation| {
+        let v = &s.state.voxels;
+        (0..v.len())
+            .filter(|&i| v.in_wall(i) && v.material[i] == MaterialId::Ice as u8)
+            .count()
+    };
+    let mut most_ice = 0;
+    for _ in 0..60 {
+        s.step();
+        assert_eq!(stale_cell_codes(&s.state), 0, "step {}", s.step_index);
+        most_ice = most_ice.max(ice(&s));
+    }
+    println!(
+        "most ice voxels {most_ice}, ice at the end {}, frost damaged {}, hops {}",
+        ice(&s),
+        s.state.reactions.frost_damaged,
+        s.state.moisture.counters.hops
+    );
+    assert!(most_ice > 0, "nothing froze");
+    assert_eq!(ice(&s), 0, "the ice did not melt");
+    assert!(s.state.reactions.frost_damaged > 0);
+    assert!(s.state.moisture.counters.hops > 0, "no particle walked");
+    // A change no stage logged is seen.
+    let v = &mut s.state.voxels;
+    let brick = (0..v.len())
+        .find(|&i| v.in_wall(i) && v.material[i] == MaterialId::Brick as u8)
+        .unwrap();
+    v.material[brick] = MaterialId::Mortar as u8;
+    assert_eq!(stale_cell_codes(&s.state), 1);
 }
 
 /// Runs preset `name` for its default number of steps with its iron in the face rectangle
