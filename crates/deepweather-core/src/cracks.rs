@@ -329,6 +329,7 @@ fn crossing_springs(
     voxels: &VoxelSet,
     (a, va): ([f32; 3], u32),
     (b, vb): ([f32; 3], u32),
+    cands: &mut Candidates,
 ) -> Vec<(u32, u8)> {
     let h = lattice.h as f32;
     let stride = strides(lattice);
@@ -345,7 +346,7 @@ fn crossing_springs(
             return Vec::new();
         }
     }
-    let mut out = Vec::new();
+    let mut n_cands = 0;
     for kz in lo[2]..=hi[2] {
         for iy in lo[1]..=hi[1] {
             // The directions whose partner would leave the box from this row's cells.
@@ -366,14 +367,142 @@ fn crossing_springs(
                     let Some(w) = partner(lattice, voxels, &stride, v, k) else {
                         continue;
                     };
-                    if segments_cross(a, b, voxels.pos[v], voxels.pos[w], 0.5 * h) {
-                        out.push((v as u32, k as u8));
+                    let (p, q) = (voxels.pos[v], voxels.pos[w]);
+                    for i in 0..3 {
+                        cands.q0[i][n_cands] = p[i];
+                        cands.q1[i][n_cands] = q[i];
                     }
+                    cands.id[n_cands] = (v as u32, k as u8);
+                    n_cands += 1;
                 }
             }
         }
     }
+    let mut out = Vec::new();
+    #[cfg(target_arch = "x86_64")]
+    if cands.lanes {
+        // SAFETY: `lanes` only where the CPU has AVX (`Candidates::new`).
+        unsafe { cross_lanes(a, b, 0.5 * h, cands, n_cands, &mut out) };
+        return out;
+    }
+    for i in 0..n_cands {
+        let q = |e: &[[f32; MAX_CANDIDATES]; 3]| [e[0][i], e[1][i], e[2][i]];
+        if segments_cross(a, b, q(&cands.q0), q(&cands.q1), 0.5 * h) {
+            out.push(cands.id[i]);
+        }
+    }
     out
+}
+
+/// Most springs a segment tests: 27 cells × 9 even directions, rounded up to whole vectors.
+const MAX_CANDIDATES: usize = 248;
+
+/// The springs a crack segment is tested against ([`crossing_springs`]): their ends'
+/// positions by axis and (voxel, direction), in the order found. Scratch of one thread,
+/// reused from segment to segment (only the first ones found count).
+struct Candidates {
+    q0: [[f32; MAX_CANDIDATES]; 3],
+    q1: [[f32; MAX_CANDIDATES]; 3],
+    id: [(u32, u8); MAX_CANDIDATES],
+    /// Whether the tests run in AVX vectors ([`cross_lanes`]).
+    lanes: bool,
+}
+
+impl Candidates {
+    fn new() -> Box<Candidates> {
+        #[cfg(target_arch = "x86_64")]
+        let lanes = is_x86_feature_detected!("avx");
+        #[cfg(not(target_arch = "x86_64"))]
+        let lanes = false;
+        Box::new(Candidates {
+            q0: [[0.0; MAX_CANDIDATES]; 3],
+            q1: [[0.0; MAX_CANDIDATES]; 3],
+            id: [(0, 0); MAX_CANDIDATES],
+            lanes,
+        })
+    }
+}
+
+/// [`segments_cross`] of segment `p0`–`p1` against the first `n` candidates, eight at a time
+/// in AVX vectors: the same IEEE operations in the same order on each lane, its branches
+/// turned into masks that keep exactly what they keep (a comparison with a NaN fails in
+/// both), so the same springs, pushed to `out` in the candidates' order.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn cross_lanes(
+    p0: [f32; 3],
+    p1: [f32; 3],
+    dmax: f32,
+    c: &Candidates,
+    n: usize,
+    out: &mut Vec<(u32, u8)>,
+) {
+    use std::arch::x86_64::*;
+    let set = |x: f32| _mm256_set1_ps(x);
+    let u = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]].map(set);
+    let p0v = p0.map(set);
+    let dot = |a: &[__m256; 3], b: &[__m256; 3]| {
+        _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(a[0], b[0]), _mm256_mul_ps(a[1], b[1])),
+            _mm256_mul_ps(a[2], b[2]),
+        )
+    };
+    let aa = dot(&u, &u);
+    let (zero, tiny, m, m1) = (set(0.0), set(1e-4), set(0.1), set(1.0 - 0.1));
+    let (c09, c91, dmax2) = (set(0.09), set(0.91), set(dmax * dmax));
+    for i in (0..n).step_by(8) {
+        // Lanes past `n` hold what earlier segments left: tested, never kept.
+        let live = if n - i >= 8 {
+            0xff
+        } else {
+            (1u32 << (n - i)) - 1
+        };
+        let ld = |x: &[f32; MAX_CANDIDATES]| _mm256_loadu_ps(x.as_ptr().add(i));
+        let q0 = [ld(&c.q0[0]), ld(&c.q0[1]), ld(&c.q0[2])];
+        let q1 = [ld(&c.q1[0]), ld(&c.q1[1]), ld(&c.q1[2])];
+        let v = [0, 1, 2].map(|k| _mm256_sub_ps(q1[k], q0[k]));
+        let w = [0, 1, 2].map(|k| _mm256_sub_ps(p0v[k], q0[k]));
+        let (b, cc, d, e) = (dot(&u, &v), dot(&v, &v), dot(&u, &w), dot(&v, &w));
+        let den = _mm256_sub_ps(_mm256_mul_ps(aa, cc), _mm256_mul_ps(b, b));
+        // `a <= 0 || c <= 0 || den <= 1e-4·a·c` rejects.
+        let mut ok = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_NLE_UQ>(aa, zero),
+            _mm256_cmp_ps::<_CMP_NLE_UQ>(cc, zero),
+        );
+        let lim = _mm256_mul_ps(_mm256_mul_ps(tiny, aa), cc);
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_NLE_UQ>(den, lim));
+        // The pre-filter: `ns < lo || ns > hi || nt < lo || nt > hi` rejects.
+        let ns = _mm256_sub_ps(_mm256_mul_ps(b, e), _mm256_mul_ps(cc, d));
+        let nt = _mm256_sub_ps(_mm256_mul_ps(aa, e), _mm256_mul_ps(b, d));
+        let (lo, hi) = (_mm256_mul_ps(c09, den), _mm256_mul_ps(c91, den));
+        for x in [ns, nt] {
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_NLT_UQ>(x, lo));
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_NGT_UQ>(x, hi));
+        }
+        if _mm256_movemask_ps(ok) as u32 & live == 0 {
+            continue;
+        }
+        let s = _mm256_div_ps(ns, den);
+        let t = _mm256_div_ps(nt, den);
+        // `M <= s <= 1 − M`, the same for t.
+        for x in [s, t] {
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LE_OQ>(m, x));
+            ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LE_OQ>(x, m1));
+        }
+        let cp = [0, 1, 2].map(|k| _mm256_add_ps(p0v[k], _mm256_mul_ps(s, u[k])));
+        let cq = [0, 1, 2].map(|k| _mm256_add_ps(q0[k], _mm256_mul_ps(t, v[k])));
+        let dd = [0, 1, 2].map(|k| _mm256_sub_ps(cp[k], cq[k]));
+        ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LT_OQ>(dot(&dd, &dd), dmax2));
+        let mut hits = _mm256_movemask_ps(ok) as u32 & live;
+        while hits != 0 {
+            let l = hits.trailing_zeros() as usize;
+            hits &= hits - 1;
+            out.push(c.id[i + l]);
+        }
+    }
 }
 
 /// The even members of the 18 directions: each spring once, from its end whose direction
@@ -446,12 +575,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         let (cs, vx) = (&*cs, &*voxels);
         segments
             .par_iter()
-            .map(|&(p, q)| {
+            .map_init(Candidates::new, |cands, &(p, q)| {
                 crossing_springs(
                     lattice,
                     vx,
                     (cs.points[p as usize], cs.voxel[p as usize]),
                     (cs.points[q as usize], cs.voxel[q as usize]),
+                    cands,
                 )
             })
             .collect()
@@ -606,5 +736,59 @@ mod tests {
         }
         assert!(cs.removed.iter().any(|&x| x), "some points removed");
         assert!(cs.count > 10, "{} cracks", cs.count);
+    }
+
+    /// The vector test keeps exactly the springs the scalar one keeps, in the same order:
+    /// segments and springs near one another at random, with zero-length, parallel and
+    /// NaN ones among them, and candidate counts that leave part of a vector empty.
+    #[test]
+    fn lanes_keep_the_springs_of_the_scalar_test() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !is_x86_feature_detected!("avx") {
+                return;
+            }
+            let mut rng = crate::rng::Rng::new(3, crate::rng::Stream::Walk, 0, 0);
+            let mut draw = || rng.uniform() as f32 * 2.0 - 1.0;
+            let mut c = Candidates::new();
+            let (h, mut kept) = (1.0f32, 0);
+            for round in 0..400 {
+                let p0 = [draw(), draw(), draw()];
+                let p1 = match round % 7 {
+                    0 => p0,
+                    _ => [p0[0] + draw(), p0[1] + draw(), p0[2] + draw()],
+                };
+                let n = 1 + round % MAX_CANDIDATES;
+                for i in 0..n {
+                    let q0 = [draw(), draw(), draw()];
+                    let mut q1 = [q0[0] + draw(), q0[1] + draw(), q0[2] + draw()];
+                    match i % 11 {
+                        // Parallel to the segment.
+                        0 => q1 = [0, 1, 2].map(|k| q0[k] + 0.5 * (p1[k] - p0[k])),
+                        1 => q1 = q0,
+                        2 => q1[1] = f32::NAN,
+                        _ => {}
+                    }
+                    for k in 0..3 {
+                        c.q0[k][i] = q0[k];
+                        c.q1[k][i] = q1[k];
+                    }
+                    c.id[i] = (i as u32, (round % 9 * 2) as u8);
+                }
+                let want: Vec<(u32, u8)> = (0..n)
+                    .filter(|&i| {
+                        let q = |e: &[[f32; MAX_CANDIDATES]; 3]| [e[0][i], e[1][i], e[2][i]];
+                        segments_cross(p0, p1, q(&c.q0), q(&c.q1), 0.5 * h)
+                    })
+                    .map(|i| c.id[i])
+                    .collect();
+                let mut got = Vec::new();
+                // SAFETY: the CPU has AVX (checked above).
+                unsafe { cross_lanes(p0, p1, 0.5 * h, &c, n, &mut got) };
+                assert_eq!(got, want, "round {round}");
+                kept += want.len();
+            }
+            assert!(kept > 500, "{kept} crossings kept");
+        }
     }
 }
