@@ -286,6 +286,13 @@ fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
+/// Margin of [`segments_cross`] at each end of both segments, in their lengths.
+const END_MARGIN: f32 = 0.1;
+/// The bounds of its division-free pre-filter, a little wider than `END_MARGIN`'s.
+const PRE_FILTER: (f32, f32) = (0.09, 0.91);
+/// Segments whose `den` is at most this times `a·c` count as parallel.
+const PARALLEL: f32 = 1e-4;
+
 /// Whether segment p0–p1 and segment q0–q1 come closer than `dmax` with both closest points
 /// inside their segments (10 % margins at the ends). Parallel segments never cross.
 pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dmax: f32) -> bool {
@@ -295,20 +302,20 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
     let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let (a, b, c, d, e) = (dot(u, u), dot(u, v), dot(v, v), dot(u, w), dot(v, w));
     let den = a * c - b * b;
-    if a <= 0.0 || c <= 0.0 || den <= 1e-4 * a * c {
+    if a <= 0.0 || c <= 0.0 || den <= PARALLEL * a * c {
         return false;
     }
     // A conservative pre-filter without divisions (margins 9 % / 91 %, so it never rejects
     // what the exact test below accepts): most springs near a crack segment fail here.
     let (ns, nt) = (b * e - c * d, a * e - b * d);
-    let (lo, hi) = (0.09 * den, 0.91 * den);
+    let (lo, hi) = (PRE_FILTER.0 * den, PRE_FILTER.1 * den);
     if ns < lo || ns > hi || nt < lo || nt > hi {
         return false;
     }
     let s = ns / den;
     let t = nt / den;
-    const M: f32 = 0.1;
-    if !(M..=1.0 - M).contains(&s) || !(M..=1.0 - M).contains(&t) {
+    let inside = END_MARGIN..=1.0 - END_MARGIN;
+    if !inside.contains(&s) || !inside.contains(&t) {
         return false;
     }
     let cp = [p0[0] + s * u[0], p0[1] + s * u[1], p0[2] + s * u[2]];
@@ -451,8 +458,9 @@ unsafe fn cross_lanes(
         )
     };
     let aa = dot(&u, &u);
-    let (zero, tiny, m, m1) = (set(0.0), set(1e-4), set(0.1), set(1.0 - 0.1));
-    let (c09, c91, dmax2) = (set(0.09), set(0.91), set(dmax * dmax));
+    let (zero, tiny) = (set(0.0), set(PARALLEL));
+    let (m, m1) = (set(END_MARGIN), set(1.0 - END_MARGIN));
+    let (c09, c91, dmax2) = (set(PRE_FILTER.0), set(PRE_FILTER.1), set(dmax * dmax));
     for i in (0..n).step_by(8) {
         // Lanes past `n` hold what earlier segments left: tested, never kept.
         let live = if n - i >= 8 {
@@ -467,7 +475,7 @@ unsafe fn cross_lanes(
         let w = [0, 1, 2].map(|k| _mm256_sub_ps(p0v[k], q0[k]));
         let (b, cc, d, e) = (dot(&u, &v), dot(&v, &v), dot(&u, &w), dot(&v, &w));
         let den = _mm256_sub_ps(_mm256_mul_ps(aa, cc), _mm256_mul_ps(b, b));
-        // `a <= 0 || c <= 0 || den <= 1e-4·a·c` rejects.
+        // `a <= 0 || c <= 0 || den <= PARALLEL·a·c` rejects.
         let mut ok = _mm256_and_ps(
             _mm256_cmp_ps::<_CMP_NLE_UQ>(aa, zero),
             _mm256_cmp_ps::<_CMP_NLE_UQ>(cc, zero),

@@ -1493,12 +1493,17 @@ fn update_cell_codes(lat: &Lattice, voxels: &VoxelSet, ms: &mut MoistureState) {
     if ms.cell_code.len() != lat.cells() || ms.code_log.len() > lat.cells() / 64 {
         cell_codes(lat, voxels, &mut ms.cell_code);
     } else {
-        for &v in &ms.code_log {
-            let c = voxels.cell[v as usize] as usize;
-            ms.cell_code[c] = cell_code(voxels, lat.occupancy[c]);
-        }
+        recode(lat, voxels, &ms.code_log, &mut ms.cell_code);
     }
     ms.code_log.clear();
+}
+
+/// Writes the code ([`cell_code`]) of the home cell of each voxel of `log` into `code`.
+fn recode(lat: &Lattice, voxels: &VoxelSet, log: &[u32], code: &mut [u8]) {
+    for &v in log {
+        let c = voxels.cell[v as usize] as usize;
+        code[c] = cell_code(voxels, lat.occupancy[c]);
+    }
 }
 
 /// The cells whose particle code, brought up to date from the log as the next water stage
@@ -1509,10 +1514,7 @@ pub fn stale_cell_codes(state: &State) -> usize {
         return 0;
     }
     let mut code = ms.cell_code.clone();
-    for &v in &ms.code_log {
-        let c = voxels.cell[v as usize] as usize;
-        code[c] = cell_code(voxels, lat.occupancy[c]);
-    }
+    recode(lat, voxels, &ms.code_log, &mut code);
     (0..lat.cells())
         .filter(|&c| code[c] != cell_code(voxels, lat.occupancy[c]))
         .count()

@@ -77,6 +77,20 @@ fn wet_pipe_along(sim: &mut Simulation, axis: usize, y0: f32, y1: f32) {
     }
 }
 
+/// Water for a frost: cavities full, the render above the critical saturation (0.95), brick
+/// and mortar at `masonry`, everything else dry.
+fn wet_for_frost(sim: &mut Simulation, masonry: f32) {
+    let v = &mut sim.state.voxels;
+    for i in 0..v.len() {
+        v.saturation[i] = match MaterialId::from_u8(v.material[i]).unwrap() {
+            MaterialId::Space => 1.0,
+            MaterialId::LimePlaster => 0.95,
+            MaterialId::Brick | MaterialId::Mortar => masonry,
+            _ => 0.0,
+        };
+    }
+}
+
 fn stat(sim: &Simulation, name: &str) -> f64 {
     sim.stats()
         .into_iter()
@@ -742,16 +756,7 @@ dt = 60.0
 ice_lens_rate_per_h = 30.0
 "#;
     let mut s = sim(text, &[], 0);
-    let v = &mut s.state.voxels;
-    for i in 0..v.len() {
-        let m = MaterialId::from_u8(v.material[i]).unwrap();
-        v.saturation[i] = match m {
-            MaterialId::Space => 1.0,
-            MaterialId::LimePlaster => 0.95,
-            MaterialId::Brick | MaterialId::Mortar => 0.8,
-            _ => 0.0,
-        };
-    }
+    wet_for_frost(&mut s, 0.8);
     for _ in 0..150 {
         s.step();
         assert_eq!(stale_cell_codes(&s.state), 0, "step {}", s.step_index);
@@ -833,14 +838,7 @@ dt = 60.0
 ice_lens_rate_per_h = 30.0
 "#;
     let mut s = sim(text, &[], 0);
-    let v = &mut s.state.voxels;
-    for i in 0..v.len() {
-        v.saturation[i] = match MaterialId::from_u8(v.material[i]).unwrap() {
-            MaterialId::Space => 1.0,
-            MaterialId::LimePlaster => 0.95,
-            _ => 0.0,
-        };
-    }
+    wet_for_frost(&mut s, 0.0);
     let ice = |s: &Simulation| {
         let v = &s.state.voxels;
         (0..v.len())
