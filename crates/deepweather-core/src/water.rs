@@ -1136,6 +1136,9 @@ fn resume<S: Soil>(
                     kind[k] = 1;
                 }
                 code => {
+                    // The walk reads the voxel id of the neighbour it draws: its
+                    // occupancy, a cache miss more often than not, is fetched meanwhile.
+                    prefetch(&lat.occupancy, n);
                     let m2 = code as usize - 1;
                     cond[k] = walk.hops.cond[m][m2];
                     kind[k] = walk.hops.kind[m2];
@@ -1185,6 +1188,17 @@ fn resume<S: Soil>(
             _ => {
                 let n = nbs[k].expect("porous neighbour");
                 p.cell = n as u32;
+                // The next hop reads the codes of n's neighbours; those a row or a plane
+                // away are fetched while the roulette runs.
+                let (row, plane) = (lat.nx, lat.nx * lat.ny);
+                for c in [
+                    n + row,
+                    n.wrapping_sub(row),
+                    n + plane,
+                    n.wrapping_sub(plane),
+                ] {
+                    prefetch(walk.code, c);
+                }
                 if soil.soak(walk, lat.occupancy[n] as usize, &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
@@ -1297,6 +1311,23 @@ impl Marks {
         }
         self.list.clear();
     }
+}
+
+/// Asks the CPU to bring `a[i]` into the cache (a hint: it changes no value).
+#[inline(always)]
+fn prefetch<T>(a: &[T], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(x) = a.get(i) {
+        // SAFETY: a prefetch reads nothing into the program and cannot fault; the address
+        // is in `a`.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                (x as *const T).cast::<i8>(),
+            )
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (a, i);
 }
 
 /// One roulette of a guessed walk: at voxel `v` it drew `u`, absorbed or not, and whether
