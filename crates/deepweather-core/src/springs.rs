@@ -633,6 +633,8 @@ struct Kernel<'a> {
     /// stage's end, its position at the start of the step (instead of a list to sort).
     start: Shared<[f32; 3]>,
     touch: Shared<u32>,
+    /// Voxels in `pos`.
+    voxels: usize,
     stiff: &'a Stiffness,
     mass: [f32; MATERIAL_COUNT],
     /// Rest length per direction over the sum of the ends' rest scales: rest_factor·h/2.
@@ -738,7 +740,17 @@ impl Kernel<'_> {
     /// re-reads the positions of its halo, which the neighbour blocks update, and of the
     /// voxels of rigid bricks (the halo's too, harmlessly).
     fn refresh(&self, buf: &mut Local) {
-        for &li in halo() {
+        let halo = halo();
+        for (i, &li) in halo.iter().enumerate() {
+            // The positions come from anywhere in the voxels (a neighbour block's, written
+            // in the pass before): each is fetched a few cells ahead of its use.
+            if let Some(&ahead) = halo.get(i + REFRESH_AHEAD) {
+                let w = buf.id[ahead as usize] as usize;
+                if w < self.voxels {
+                    // SAFETY: w is a voxel; a prefetch reads nothing into the program.
+                    unsafe { prefetch(self.pos.0.add(w)) };
+                }
+            }
             self.reread(buf, li as usize);
         }
         for i in 0..buf.rigid.len() {
@@ -1458,6 +1470,21 @@ const LOAD: u8 = 2;
 /// As `LOAD`, for rows without a neighbour across an interface.
 const PURE: u8 = 3;
 
+/// How many halo cells ahead [`Kernel::refresh`] fetches a position.
+const REFRESH_AHEAD: usize = 16;
+
+/// Asks the CPU to bring what `p` points to into the cache (a hint: it changes no value).
+///
+/// # Safety
+/// None beyond `p` being computed within its allocation: a prefetch cannot fault.
+#[inline(always)]
+unsafe fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast::<i8>());
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// The local indices of the halo of a [`Local`] buffer.
 fn halo() -> &'static [u16] {
     static HALO: std::sync::OnceLock<Vec<u16>> = std::sync::OnceLock::new();
@@ -1625,6 +1652,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             pos: Shared(voxels.pos.as_mut_ptr()),
             start: Shared(voxels.vel.as_mut_ptr()),
             touch: Shared(solver.touch.as_mut_ptr()),
+            voxels: voxels.len(),
             stiff: &stiff,
             mass: pairs.mass,
             half_rest,
