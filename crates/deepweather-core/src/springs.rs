@@ -686,6 +686,7 @@ impl Kernel<'_> {
         let n = [l.nx, l.ny, l.nk()];
         for lz in 0..LOCAL {
             for ly in 0..LOCAL {
+                self.prefetch_row(o, n, ly + 1 + LOCAL * lz);
                 let li0 = LOCAL * (ly + LOCAL * lz);
                 let (iy, kz) = ((o[1] + ly).wrapping_sub(1), (o[2] + lz).wrapping_sub(1));
                 if iy >= n[1] || kz >= n[2] {
@@ -731,6 +732,33 @@ impl Kernel<'_> {
                             buf.rigid_cells[lz - 1] |= bit;
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// Asks the CPU for what [`Kernel::fill`] reads of the voxels of row `r` (ly + LOCAL·lz,
+    /// if within the buffer) of the block at lattice cell `o` + 1 in a lattice of `n` cells:
+    /// the voxels of a row are mostly consecutive, so their first and last (a hint only).
+    #[inline(always)]
+    fn prefetch_row(&self, o: [usize; 3], n: [usize; 3], r: usize) {
+        let (ly, lz) = (r % LOCAL, r / LOCAL);
+        let (iy, kz) = ((o[1] + ly).wrapping_sub(1), (o[2] + lz).wrapping_sub(1));
+        if lz >= LOCAL || iy >= n[1] || kz >= n[2] {
+            return;
+        }
+        let l = self.lattice;
+        let row = l.nx * (iy + l.ny * kz);
+        for ix in [o[0], (o[0] + BLOCK - 1).min(n[0] - 1)] {
+            let v = l.occupancy[row + ix];
+            if v != EMPTY && (v as usize) < self.voxels {
+                let v = v as usize;
+                // SAFETY: v is a voxel; a prefetch reads nothing into the program.
+                unsafe {
+                    prefetch(self.pos.0.add(v));
+                    prefetch(self.key.as_ptr().add(v));
+                    prefetch(self.springs.as_ptr().add(v));
+                    prefetch(self.rest_scale.as_ptr().add(v));
                 }
             }
         }
