@@ -1975,6 +1975,7 @@ mod tests {
             pos: Shared(std::ptr::null_mut()),
             start: Shared(std::ptr::null_mut()),
             touch: Shared(std::ptr::null_mut()),
+            voxels: 0,
             stiff: &stiff,
             mass: pairs.mass,
             half_rest,
