@@ -51,6 +51,7 @@ pub mod mesh;
 pub mod numerics;
 pub mod particles;
 pub mod phases;
+pub mod prefetch;
 pub mod reactions;
 pub mod rigid;
 pub mod rng;

@@ -28,6 +28,7 @@ use crate::blocks::{BlockGrid, CellMask, BLOCK};
 use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::phases;
+use crate::prefetch::{prefetch, prefetch_raw};
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 #[cfg(target_arch = "x86_64")]
@@ -751,15 +752,12 @@ impl Kernel<'_> {
         let row = l.nx * (iy + l.ny * kz);
         for ix in [o[0], (o[0] + BLOCK - 1).min(n[0] - 1)] {
             let v = l.occupancy[row + ix];
-            if v != EMPTY && (v as usize) < self.voxels {
+            if v != EMPTY {
                 let v = v as usize;
-                // SAFETY: v is a voxel; a prefetch reads nothing into the program.
-                unsafe {
-                    prefetch(self.pos.0.add(v));
-                    prefetch(self.key.as_ptr().add(v));
-                    prefetch(self.springs.as_ptr().add(v));
-                    prefetch(self.rest_scale.as_ptr().add(v));
-                }
+                prefetch_raw(self.pos.0, self.voxels, v);
+                prefetch(self.key, v);
+                prefetch(self.springs, v);
+                prefetch(self.rest_scale, v);
             }
         }
     }
@@ -773,11 +771,7 @@ impl Kernel<'_> {
             // The positions come from anywhere in the voxels (a neighbour block's, written
             // in the pass before): each is fetched a few cells ahead of its use.
             if let Some(&ahead) = halo.get(i + REFRESH_AHEAD) {
-                let w = buf.id[ahead as usize] as usize;
-                if w < self.voxels {
-                    // SAFETY: w is a voxel; a prefetch reads nothing into the program.
-                    unsafe { prefetch(self.pos.0.add(w)) };
-                }
+                prefetch_raw(self.pos.0, self.voxels, buf.id[ahead as usize] as usize);
             }
             self.reread(buf, li as usize);
         }
@@ -1500,18 +1494,6 @@ const PURE: u8 = 3;
 
 /// How many halo cells ahead [`Kernel::refresh`] fetches a position.
 const REFRESH_AHEAD: usize = 16;
-
-/// Asks the CPU to bring what `p` points to into the cache (a hint: it changes no value).
-///
-/// # Safety
-/// None beyond `p` being computed within its allocation: a prefetch cannot fault.
-#[inline(always)]
-unsafe fn prefetch<T>(p: *const T) {
-    #[cfg(target_arch = "x86_64")]
-    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast::<i8>());
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = p;
-}
 
 /// The local indices of the halo of a [`Local`] buffer.
 fn halo() -> &'static [u16] {

@@ -26,6 +26,7 @@ use crate::error::SceneError;
 use crate::lattice::{CoordDiv, Lattice, EMPTY, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::particles::{ParticleSet, ENTERED, STUCK, WALKING};
+use crate::prefetch::prefetch;
 use crate::rng::{Rng, Stream};
 use crate::scene::{PhaseParams, RainParams, RainShape, Scene, Transport};
 use crate::sim::StepContext;
@@ -1311,23 +1312,6 @@ impl Marks {
         }
         self.list.clear();
     }
-}
-
-/// Asks the CPU to bring `a[i]` into the cache (a hint: it changes no value).
-#[inline(always)]
-fn prefetch<T>(a: &[T], i: usize) {
-    #[cfg(target_arch = "x86_64")]
-    if let Some(x) = a.get(i) {
-        // SAFETY: a prefetch reads nothing into the program and cannot fault; the address
-        // is in `a`.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
-                (x as *const T).cast::<i8>(),
-            )
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (a, i);
 }
 
 /// One roulette of a guessed walk: at voxel `v` it drew `u`, absorbed or not, and whether
