@@ -687,14 +687,12 @@ impl Kernel<'_> {
         let n = [l.nx, l.ny, l.nk()];
         for lz in 0..LOCAL {
             for ly in 0..LOCAL {
-                self.prefetch_row(o, n, ly + 1 + LOCAL * lz);
+                self.prefetch_row(o, ly + 1 + LOCAL * lz);
                 let li0 = LOCAL * (ly + LOCAL * lz);
-                let (iy, kz) = ((o[1] + ly).wrapping_sub(1), (o[2] + lz).wrapping_sub(1));
-                if iy >= n[1] || kz >= n[2] {
+                let Some(row) = self.lattice_row(o, ly + LOCAL * lz) else {
                     buf.key[li0..li0 + LOCAL].fill(KEY_GONE);
                     continue;
-                }
-                let row = l.nx * (iy + l.ny * kz);
+                };
                 for lx in 0..LOCAL {
                     let li = li0 + (lx & 1) * HALF + (lx >> 1);
                     let ix = (o[0] + lx).wrapping_sub(1);
@@ -738,19 +736,27 @@ impl Kernel<'_> {
         }
     }
 
-    /// Asks the CPU for what [`Kernel::fill`] reads of the voxels of row `r` (ly + LOCAL·lz,
-    /// if within the buffer) of the block at lattice cell `o` + 1 in a lattice of `n` cells:
-    /// the voxels of a row are mostly consecutive, so their first and last (a hint only).
+    /// The lattice cell at x = 0 of row `r` (ly + LOCAL·lz) of a [`Local`] buffer of the
+    /// block whose first cell is `o`; `None` where the row is outside the buffer or the
+    /// lattice.
     #[inline(always)]
-    fn prefetch_row(&self, o: [usize; 3], n: [usize; 3], r: usize) {
+    fn lattice_row(&self, o: [usize; 3], r: usize) -> Option<usize> {
+        let l = self.lattice;
         let (ly, lz) = (r % LOCAL, r / LOCAL);
         let (iy, kz) = ((o[1] + ly).wrapping_sub(1), (o[2] + lz).wrapping_sub(1));
-        if lz >= LOCAL || iy >= n[1] || kz >= n[2] {
-            return;
-        }
+        (lz < LOCAL && iy < l.ny && kz < l.nk()).then(|| l.nx * (iy + l.ny * kz))
+    }
+
+    /// Asks the CPU for what [`Kernel::fill`] reads of the voxels of row `r` (as
+    /// [`Kernel::lattice_row`]): the voxels of a row are mostly consecutive, so those of
+    /// its first and last cells in the block (a hint only).
+    #[inline(always)]
+    fn prefetch_row(&self, o: [usize; 3], r: usize) {
         let l = self.lattice;
-        let row = l.nx * (iy + l.ny * kz);
-        for ix in [o[0], (o[0] + BLOCK - 1).min(n[0] - 1)] {
+        let Some(row) = self.lattice_row(o, r) else {
+            return;
+        };
+        for ix in [o[0], (o[0] + BLOCK - 1).min(l.nx - 1)] {
             let v = l.occupancy[row + ix];
             if v != EMPTY {
                 let v = v as usize;
