@@ -24,7 +24,7 @@ use rayon::prelude::*;
 
 use crate::lattice::{Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::sim::StepContext;
-use crate::springs::{break_springs, partner, strides};
+use crate::springs::break_springs;
 use crate::state::State;
 use crate::voxel::VoxelSet;
 
@@ -339,7 +339,6 @@ fn crossing_springs(
     cands: &mut Candidates,
 ) -> Vec<(u32, u8)> {
     let h = lattice.h as f32;
-    let stride = strides(lattice);
     let ca = lattice.coords(voxels.cell[va as usize] as usize);
     let cb = lattice.coords(voxels.cell[vb as usize] as usize);
     let n = [lattice.nx, lattice.ny, lattice.nk()];
@@ -353,34 +352,51 @@ fn crossing_springs(
             return Vec::new();
         }
     }
+    // The box's voxels, read once: each is an end of several candidate springs. Cells of
+    // the box at BOX_STRIDE (3 × 3 × 3, whatever its size).
+    let mut id = [EMPTY; 27];
+    let mut springs = [0u32; 27];
+    let mut pos = [[0.0f32; 3]; 27];
+    for kz in lo[2]..=hi[2] {
+        for iy in lo[1]..=hi[1] {
+            let row = lattice.index(0, iy, kz);
+            for ix in lo[0]..=hi[0] {
+                let v = lattice.occupancy[row + ix];
+                if v != EMPTY {
+                    let b = box_index([ix - lo[0], iy - lo[1], kz - lo[2]]);
+                    id[b] = v;
+                    springs[b] = voxels.springs[v as usize];
+                    pos[b] = voxels.pos[v as usize];
+                }
+            }
+        }
+    }
     let mut n_cands = 0;
     for kz in lo[2]..=hi[2] {
         for iy in lo[1]..=hi[1] {
             // The directions whose partner would leave the box from this row's cells.
             let row_out = leaving(1, iy, &lo, &hi) | leaving(2, kz, &lo, &hi);
             for ix in lo[0]..=hi[0] {
-                let v = lattice.occupancy[lattice.index(ix, iy, kz)];
-                if v == EMPTY {
-                    continue;
-                }
-                let v = v as usize;
-                // The springs of v (each once: even directions) whose partner's cell is in
-                // the box too, in direction order.
+                // The springs of the voxel there (none where the cell is empty; each spring
+                // once: even directions) whose partner's cell is in the box too, in direction
+                // order, intact at both ends (as [`crate::springs::partner`]; an empty cell's
+                // springs are none).
+                let b = box_index([ix - lo[0], iy - lo[1], kz - lo[2]]);
                 let out_of_box = row_out | leaving(0, ix, &lo, &hi);
-                let mut ks = voxels.springs[v] & EVEN_DIRECTIONS & !out_of_box;
+                let mut ks = springs[b] & EVEN_DIRECTIONS & !out_of_box;
                 while ks != 0 {
                     let k = ks.trailing_zeros() as usize;
                     ks &= ks - 1;
-                    let Some(w) = partner(lattice, voxels, &stride, v, k) else {
-                        continue;
-                    };
-                    let (p, q) = (voxels.pos[v], voxels.pos[w]);
+                    let c = (b as isize + BOX_STRIDE[k]) as usize;
+                    // Written whether or not the spring counts, and kept if it does: the
+                    // test is too unpredictable to branch on.
+                    let (p, q) = (pos[b], pos[c]);
                     for i in 0..3 {
                         cands.q0[i][n_cands] = p[i];
                         cands.q1[i][n_cands] = q[i];
                     }
-                    cands.id[n_cands] = (v as u32, k as u8);
-                    n_cands += 1;
+                    cands.id[n_cands] = (id[b], k as u8);
+                    n_cands += (springs[c] >> (k ^ 1) & 1) as usize;
                 }
             }
         }
@@ -400,6 +416,24 @@ fn crossing_springs(
     }
     out
 }
+
+/// The index in a 3 × 3 × 3 box of the cell at `c` from its low corner.
+#[inline]
+fn box_index(c: [usize; 3]) -> usize {
+    c[0] + 3 * (c[1] + 3 * c[2])
+}
+
+/// The offset in a 3 × 3 × 3 box ([`box_index`]) of each direction's neighbour.
+const BOX_STRIDE: [isize; NEIGHBOURS] = {
+    let mut s = [0isize; NEIGHBOURS];
+    let mut k = 0;
+    while k < NEIGHBOURS {
+        let o = OFFSETS[k];
+        s[k] = (o[0] + 3 * (o[1] + 3 * o[2])) as isize;
+        k += 1;
+    }
+    s
+};
 
 /// Most springs a segment tests: 27 cells × 9 even directions, rounded up to whole vectors.
 const MAX_CANDIDATES: usize = 248;
