@@ -10,17 +10,12 @@
 
 use std::arch::x86_64::*;
 
-/// Most lanes of any [`Simd`] type.
-pub const MAX_LANES: usize = 8;
-
 /// A vector of [`Simd::ROWS`] rows of four f32 lanes, with its integer vector and its mask.
 /// The unsafe methods use the CPU features named by the implementing type: callers must have
 /// detected them (and pass pointers valid for the lanes read or written).
 pub trait Simd: Copy {
     /// Rows of four lanes per vector.
     const ROWS: usize;
-    /// Lanes per vector.
-    const LANES: usize = 4 * Self::ROWS;
     /// Where a vector's rows start: an index per row.
     type At: Copy;
     type Int: Copy;
@@ -36,10 +31,6 @@ pub trait Simd: Copy {
     /// inverse).
     unsafe fn store(self, p: *mut f32, at: Self::At);
     unsafe fn store_int(v: Self::Int, p: *mut u32, at: Self::At);
-    /// [`Simd::LANES`] lanes from `p`, in order.
-    unsafe fn load_all(p: *const f32) -> Self;
-    unsafe fn store_all(self, p: *mut f32);
-    unsafe fn store_all_int(v: Self::Int, p: *mut u32);
     /// The four lanes of row `r` to `p`.
     unsafe fn store_row(self, r: usize, p: *mut f32);
     unsafe fn store_row_int(v: Self::Int, r: usize, p: *mut u32);
@@ -71,6 +62,10 @@ pub trait Simd: Copy {
     unsafe fn or_else(self, m: Self::Mask, b: Self) -> Self;
     /// `n` plus one in the set lanes.
     unsafe fn count(n: Self::Int, m: Self::Mask) -> Self::Int;
+    /// `self` with the set lanes of `m` replaced by `table[32·(a & 31) + (b & 31)]` of
+    /// their lanes of `a` and `b` (a 32 × 32 table, row `a & 31`); the other lanes read
+    /// nothing.
+    unsafe fn table_or(self, table: *const f32, a: Self::Int, b: Self::Int, m: Self::Mask) -> Self;
 }
 
 /// One row in an SSE2 vector (x86-64's baseline).
@@ -107,18 +102,6 @@ impl Simd for Sse {
     #[inline(always)]
     unsafe fn store_int(v: __m128i, p: *mut u32, at: usize) {
         _mm_storeu_si128(p.add(at) as *mut __m128i, v)
-    }
-    #[inline(always)]
-    unsafe fn load_all(p: *const f32) -> Sse {
-        Sse(_mm_loadu_ps(p))
-    }
-    #[inline(always)]
-    unsafe fn store_all(self, p: *mut f32) {
-        _mm_storeu_ps(p, self.0)
-    }
-    #[inline(always)]
-    unsafe fn store_all_int(v: __m128i, p: *mut u32) {
-        _mm_storeu_si128(p as *mut __m128i, v)
     }
     #[inline(always)]
     unsafe fn store_row(self, _: usize, p: *mut f32) {
@@ -217,6 +200,21 @@ impl Simd for Sse {
         // A set lane is all ones, −1 as an integer.
         _mm_sub_epi32(n, _mm_castps_si128(m))
     }
+    #[inline(always)]
+    unsafe fn table_or(self, table: *const f32, a: __m128i, b: __m128i, m: __m128) -> Sse {
+        // SSE2 has no gather: lane by lane.
+        let (mut ka, mut kb, mut out) = ([0u32; 4], [0u32; 4], [0.0f32; 4]);
+        _mm_storeu_si128(ka.as_mut_ptr() as *mut __m128i, a);
+        _mm_storeu_si128(kb.as_mut_ptr() as *mut __m128i, b);
+        _mm_storeu_ps(out.as_mut_ptr(), self.0);
+        let bits = _mm_movemask_ps(m) as u32;
+        for l in 0..4 {
+            if bits & (1 << l) != 0 {
+                out[l] = *table.add(32 * (ka[l] & 31) as usize + (kb[l] & 31) as usize);
+            }
+        }
+        Sse(_mm_loadu_ps(out.as_ptr()))
+    }
 }
 
 impl Simd for Avx2 {
@@ -244,18 +242,6 @@ impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn store_int(v: __m256i, p: *mut u32, at: [usize; 2]) {
         Avx2(_mm256_castsi256_ps(v)).store(p as *mut f32, at)
-    }
-    #[inline(always)]
-    unsafe fn load_all(p: *const f32) -> Avx2 {
-        Avx2(_mm256_loadu_ps(p))
-    }
-    #[inline(always)]
-    unsafe fn store_all(self, p: *mut f32) {
-        _mm256_storeu_ps(p, self.0)
-    }
-    #[inline(always)]
-    unsafe fn store_all_int(v: __m256i, p: *mut u32) {
-        _mm256_storeu_si256(p as *mut __m256i, v)
     }
     #[inline(always)]
     unsafe fn store_row(self, r: usize, p: *mut f32) {
@@ -360,5 +346,14 @@ impl Simd for Avx2 {
     #[inline(always)]
     unsafe fn count(n: __m256i, m: __m256) -> __m256i {
         _mm256_sub_epi32(n, _mm256_castps_si256(m))
+    }
+    #[inline(always)]
+    unsafe fn table_or(self, table: *const f32, a: __m256i, b: __m256i, m: __m256) -> Avx2 {
+        let low = _mm256_set1_epi32(31);
+        let i = _mm256_or_si256(
+            _mm256_slli_epi32::<5>(_mm256_and_si256(a, low)),
+            _mm256_and_si256(b, low),
+        );
+        Avx2(_mm256_mask_i32gather_ps::<4>(self.0, table, i, m))
     }
 }

@@ -32,7 +32,7 @@ use crate::prefetch::{prefetch, prefetch_raw};
 use crate::scene::MechanicsParams;
 use crate::sim::StepContext;
 #[cfg(target_arch = "x86_64")]
-use crate::simd::{Avx2, Simd, Sse, MAX_LANES};
+use crate::simd::{Avx2, Simd, Sse};
 use crate::state::{EventCounters, State};
 use crate::voxel::{VoxelSet, FALLEN, FIXED, FROST_DAMAGED};
 
@@ -935,14 +935,15 @@ impl Kernel<'_> {
                 // when either end is (the smaller of the ends' k_same, as the damage factor
                 // is ≤ 1); the interface table otherwise (lanes `im`).
                 let mut kk = kself[r].min(V::load(ks, j));
-                let im;
+                let (im, across);
                 if loaded {
                     valid = V::eq_int(V::and_int(vb[r], bv), bv);
                     intact = V::eq_int(V::and_int(ib[r], bv), bv);
-                    im = if MODE == LOAD {
-                        V::bits(V::eq_int(V::and_int(fb[r], bv), bv))
+                    (im, across) = if MODE == LOAD {
+                        let m = V::eq_int(V::and_int(fb[r], bv), bv);
+                        (V::bits(m), m)
                     } else {
-                        0
+                        (0, valid)
                     };
                 } else {
                     let kw = V::load_int(kp, j);
@@ -953,7 +954,7 @@ impl Kernel<'_> {
                         V::eq_int(V::and_int(sw, bw), bw),
                     );
                     let same = V::eq_int(V::and_int(V::xor_int(kv[r], kw), same_bits), zero_int);
-                    let across = V::and_not(same, valid);
+                    across = V::and_not(same, valid);
                     im = V::bits(across);
                     if MODE == STORE {
                         vb[r] = V::or_int(vb[r], V::select_int(valid, bv));
@@ -962,7 +963,8 @@ impl Kernel<'_> {
                     }
                 }
                 if im != 0 {
-                    kk = self.interface_stiffness(kv[r], V::load_int(kp, j), kk, im);
+                    let table = self.stiff.iface.as_ptr() as *const f32;
+                    kk = kk.table_or(table, kv[r], V::load_int(kp, j), across);
                 }
                 let rest = hr.mul(rv[r].add(V::load(rs, j)));
                 let d0 = V::load(px, j).sub(x0[r]);
@@ -1014,25 +1016,6 @@ impl Kernel<'_> {
             }
         }
         across
-    }
-
-    /// `kk` with the lanes `im` (bits) set to the interface table's constant between keys
-    /// `kv` and `kw`.
-    #[cfg(target_arch = "x86_64")]
-    #[inline(always)]
-    unsafe fn interface_stiffness<V: Simd>(&self, kv: V::Int, kw: V::Int, kk: V, im: u32) -> V {
-        let mut ka = [0u32; MAX_LANES];
-        let mut kb = [0u32; MAX_LANES];
-        let mut kl = [0.0f32; MAX_LANES];
-        V::store_all_int(kv, ka.as_mut_ptr());
-        V::store_all_int(kw, kb.as_mut_ptr());
-        kk.store_all(kl.as_mut_ptr());
-        for l in 0..V::LANES {
-            if im & (1 << l) != 0 {
-                kl[l] = self.stiff.iface[(ka[l] & 0x1F) as usize][(kb[l] & 0x1F) as usize];
-            }
-        }
-        V::load_all(kl.as_ptr())
     }
 
     /// Updates, in place, the movable voxels of the active cells of block `b`: a Gauss–Seidel
