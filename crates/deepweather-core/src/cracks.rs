@@ -323,8 +323,9 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
     dist2(cp, cq) < dmax * dmax
 }
 
-/// The intact springs crossing segment a–b between the crack points of voxels `va` and `vb`
-/// (paper step 3.3), as (voxel, direction) with the direction's even member.
+/// Appends to `out` the intact springs crossing segment a–b between the crack points of
+/// voxels `va` and `vb` (paper step 3.3), as (voxel, direction) with the direction's even
+/// member.
 ///
 /// A spring crosses the segment when the two come closer than h/2 with both closest points in
 /// the middle 80 % of their lengths. The segment is at most r = 1.5·h long, so the two voxels
@@ -337,7 +338,8 @@ fn crossing_springs(
     (a, va): ([f32; 3], u32),
     (b, vb): ([f32; 3], u32),
     cands: &mut Candidates,
-) -> Vec<(u32, u8)> {
+    out: &mut Vec<(u32, u8)>,
+) {
     let h = lattice.h as f32;
     let ca = lattice.coords(voxels.cell[va as usize] as usize);
     let cb = lattice.coords(voxels.cell[vb as usize] as usize);
@@ -349,7 +351,7 @@ fn crossing_springs(
         lo[i] = ca[i].max(cb[i]).saturating_sub(1);
         hi[i] = (ca[i].min(cb[i]) + 1).min(n[i] - 1);
         if lo[i] > hi[i] {
-            return Vec::new();
+            return;
         }
     }
     // The box's voxels, read once: each is an end of several candidate springs. Cells of
@@ -401,12 +403,11 @@ fn crossing_springs(
             }
         }
     }
-    let mut out = Vec::new();
     #[cfg(target_arch = "x86_64")]
     if cands.lanes {
         // SAFETY: `lanes` only where the CPU has AVX (`Candidates::new`).
-        unsafe { cross_lanes(a, b, 0.5 * h, cands, n_cands, &mut out) };
-        return out;
+        unsafe { cross_lanes(a, b, 0.5 * h, cands, n_cands, out) };
+        return;
     }
     for i in 0..n_cands {
         let q = |e: &[[f32; MAX_CANDIDATES]; 3]| [e[0][i], e[1][i], e[2][i]];
@@ -414,7 +415,6 @@ fn crossing_springs(
             out.push(cands.id[i]);
         }
     }
-    out
 }
 
 /// The index in a 3 × 3 × 3 box of the cell at `c` from its low corner.
@@ -589,6 +589,9 @@ fn leaving(axis: usize, c: usize, lo: &[usize; 3], hi: &[usize; 3]) -> u32 {
     (if c == lo[axis] { neg } else { 0 }) | (if c == hi[axis] { pos } else { 0 })
 }
 
+/// Segments whose crossing tests one task runs ([`run`]).
+const SEGMENTS_PER_TASK: usize = 256;
+
 /// Runs the cracks stage for one step.
 ///
 /// The clustering (steps 1–4 without the crossing springs) runs point by point as the paper
@@ -612,19 +615,25 @@ pub fn run(state: &mut State, ctx: &StepContext) {
         cs.cell = CELL_RADII * r;
     }
     let segments = cs.cluster(|v| voxels.in_wall(v as usize), r);
-    // Step 3.3: springs crossing each segment p–q break.
+    // Step 3.3: springs crossing each segment p–q break. In chunks of segments, so the
+    // results are a few hundred lists in segment order, not one per segment.
     let found: Vec<Vec<(u32, u8)>> = {
         let (cs, vx) = (&*cs, &*voxels);
         segments
-            .par_iter()
-            .map_init(Candidates::new, |cands, &(p, q)| {
-                crossing_springs(
-                    lattice,
-                    vx,
-                    (cs.points[p as usize], cs.voxel[p as usize]),
-                    (cs.points[q as usize], cs.voxel[q as usize]),
-                    cands,
-                )
+            .par_chunks(SEGMENTS_PER_TASK)
+            .map_init(Candidates::new, |cands, chunk| {
+                let mut out = Vec::new();
+                for &(p, q) in chunk {
+                    crossing_springs(
+                        lattice,
+                        vx,
+                        (cs.points[p as usize], cs.voxel[p as usize]),
+                        (cs.points[q as usize], cs.voxel[q as usize]),
+                        cands,
+                        &mut out,
+                    );
+                }
+                out
             })
             .collect()
     };
