@@ -1185,57 +1185,104 @@ impl Kernel<'_> {
                 }
             }
             for (r, &(kz, iy, base, movable, _)) in rows[..nrows].iter().enumerate() {
-                let mut lanes = movable;
-                while lanes != 0 {
-                    let lane = lanes.trailing_zeros() as usize;
-                    lanes &= lanes - 1;
-                    let li = base + lane;
-                    let ix = x0 + cx + 2 * lane;
-                    let v = buf.id[li] as usize;
-                    let res = &res[r];
-                    let p = [res.p[0][lane], res.p[1][lane], res.p[2][lane]];
-                    let n = res.n[lane];
-                    out.updates += 1;
-                    out.evals += res.evals[lane] as u64;
-                    if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite() && n.is_finite())
-                    {
-                        out.bad.push(v as u32);
-                        continue;
-                    }
-                    if n <= 0.0 {
-                        continue;
-                    }
-                    let old = [buf.px[li], buf.py[li], buf.pz[li]];
-                    buf.px[li] = p[0];
-                    buf.py[li] = p[1];
-                    buf.pz[li] = p[2];
-                    let bit = 1 << (ix - x0 + BLOCK * (iy - y0));
-                    let stamped = &mut buf.stamped[kz - z0];
-                    // SAFETY: voxel v is in block b: only this worker touches its
-                    // position and stamp in this pass (see [`Shared`]).
-                    unsafe {
-                        if *stamped & bit == 0 {
-                            *stamped |= bit;
-                            let t = self.touch.0.add(v);
-                            if *t != self.step_stamp {
-                                *t = self.step_stamp;
-                                *self.start.0.add(v) = old;
-                                out.touched.push(v as u32);
-                            }
-                        }
-                        *self.pos.0.add(v) = p;
-                    }
-                    if n > self.tol {
-                        out.moved[kz - z0] |= bit;
-                        if keep_moved {
-                            out.moved_ids.push(v as u32);
-                        }
-                    }
-                }
+                self.write_row(
+                    buf,
+                    &res[r],
+                    (kz - z0, iy - y0, cx),
+                    base,
+                    movable,
+                    keep_moved,
+                    &mut out,
+                );
             }
         }
         buf.pre = pre;
         out
+    }
+
+    /// Writes back the results `res` of the four cells of a colour's row (plane `lz`, row
+    /// `ly` of block b, x parity `cx`, first cell at `base` in the copy) for the cells
+    /// `movable` (bits 0–3): a cell whose result is not finite goes to `out.bad` and stays;
+    /// one that moved (a positive update) gets its new position in the copy and the voxels,
+    /// its start position parked on its first update of the step, and counts as moved when
+    /// it moved more than the tolerance. The masks are worked out for the row at once; the
+    /// lists get their voxels in lane order.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn write_row(
+        &self,
+        buf: &mut Local,
+        res: &Lanes,
+        (lz, ly, cx): (usize, usize, usize),
+        base: usize,
+        movable: u32,
+        keep_moved: bool,
+        out: &mut BlockOut,
+    ) {
+        let (finite, moved, far) = row_masks(res, self.tol);
+        for lane in 0..4 {
+            out.evals += (movable >> lane & 1) as u64 * res.evals[lane] as u64;
+        }
+        out.updates += movable.count_ones() as u64;
+        let mut bad = movable & !finite;
+        while bad != 0 {
+            let lane = bad.trailing_zeros() as usize;
+            bad &= bad - 1;
+            out.bad.push(buf.id[base + lane]);
+        }
+        let write = movable & finite & moved;
+        if write == 0 {
+            return;
+        }
+        // Cell bits of the row's lanes in the block's plane masks: x = cx + 2·lane. A cell's
+        // first update of the step parks its start position (still in the copy).
+        let shift = cx + BLOCK * ly;
+        let fresh = write & !colour_lanes(buf.stamped[lz] >> shift);
+        if fresh != 0 {
+            buf.stamped[lz] |= row_bits(fresh) << shift;
+            let mut lanes = fresh;
+            while lanes != 0 {
+                let lane = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                let (li, v) = (base + lane, buf.id[base + lane] as usize);
+                // SAFETY: voxel v is in block b: only this worker touches its start
+                // position and stamp in this pass (see [`Shared`]).
+                unsafe {
+                    let t = self.touch.0.add(v);
+                    if *t != self.step_stamp {
+                        *t = self.step_stamp;
+                        *self.start.0.add(v) = [buf.px[li], buf.py[li], buf.pz[li]];
+                        out.touched.push(v as u32);
+                    }
+                }
+            }
+        }
+        // The copy's row: the lanes of `write` take their new positions.
+        let row = base..base + 4;
+        for (a, dst) in [&mut buf.px, &mut buf.py, &mut buf.pz]
+            .into_iter()
+            .enumerate()
+        {
+            blend_row(&mut dst[row.clone()], &res.p[a], write);
+        }
+        let mut lanes = write;
+        while lanes != 0 {
+            let lane = lanes.trailing_zeros() as usize;
+            lanes &= lanes - 1;
+            let v = buf.id[base + lane] as usize;
+            // SAFETY: as above, for its position.
+            unsafe { *self.pos.0.add(v) = [res.p[0][lane], res.p[1][lane], res.p[2][lane]] };
+        }
+        let far = write & far;
+        out.moved[lz] |= row_bits(far) << shift;
+        if keep_moved {
+            let mut lanes = far;
+            while lanes != 0 {
+                let lane = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                out.moved_ids.push(buf.id[base + lane]);
+            }
+        }
     }
 
     /// [`Kernel::relax_lanes`] of the rows `at` (their row slots and the slots' bits in
@@ -1335,6 +1382,97 @@ fn colour_lanes(bits: u64) -> u32 {
     let x = bits & 0x55;
     let x = (x | x >> 1) & 0x33;
     ((x | x >> 2) & 0x0F) as u32
+}
+
+/// Of the four lanes of `res` (bits 0–3): those whose position and update length are all
+/// finite, those that moved (length > 0) and those that moved more than `tol`.
+#[inline(always)]
+fn row_masks(res: &Lanes, tol: f32) -> (u32, u32, u32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is in every x86-64; the loads read four lanes of `res`.
+    unsafe {
+        use std::arch::x86_64::*;
+        let ld = |a: &[f32; 4]| _mm_loadu_ps(a.as_ptr());
+        let zero = _mm_setzero_ps();
+        // x − x is 0 for a finite x and NaN for ±∞ and NaN: `is_finite`, four at once.
+        let fin = |x: __m128| _mm_cmpeq_ps(_mm_sub_ps(x, x), zero);
+        let n = ld(&res.n);
+        let all = _mm_and_ps(
+            _mm_and_ps(fin(ld(&res.p[0])), fin(ld(&res.p[1]))),
+            _mm_and_ps(fin(ld(&res.p[2])), fin(n)),
+        );
+        (
+            _mm_movemask_ps(all) as u32,
+            _mm_movemask_ps(_mm_cmpgt_ps(n, zero)) as u32,
+            _mm_movemask_ps(_mm_cmpgt_ps(n, _mm_set1_ps(tol))) as u32,
+        )
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let (mut finite, mut moved, mut far) = (0u32, 0u32, 0u32);
+        for lane in 0..4 {
+            let (p, n) = (
+                [res.p[0][lane], res.p[1][lane], res.p[2][lane]],
+                res.n[lane],
+            );
+            let ok = p[0].is_finite() & p[1].is_finite() & p[2].is_finite() & n.is_finite();
+            finite |= (ok as u32) << lane;
+            moved |= ((n > 0.0) as u32) << lane;
+            far |= ((n > tol) as u32) << lane;
+        }
+        (finite, moved, far)
+    }
+}
+
+/// `dst` (four lanes) with the lanes of `mask` (bits 0–3) replaced by those of `new`.
+#[inline(always)]
+fn blend_row(dst: &mut [f32], new: &[f32; 4], mask: u32) {
+    let dst: &mut [f32; 4] = dst.try_into().expect("four lanes");
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is in every x86-64; the loads and the store are of four lanes.
+    unsafe {
+        use std::arch::x86_64::*;
+        let m = _mm_castsi128_ps(_mm_loadu_si128(
+            LANE_MASKS[mask as usize & 15].as_ptr() as *const __m128i
+        ));
+        let (o, n) = (_mm_loadu_ps(dst.as_ptr()), _mm_loadu_ps(new.as_ptr()));
+        _mm_storeu_ps(
+            dst.as_mut_ptr(),
+            _mm_or_ps(_mm_and_ps(m, n), _mm_andnot_ps(m, o)),
+        );
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for lane in 0..4 {
+        if mask >> lane & 1 != 0 {
+            dst[lane] = new[lane];
+        }
+    }
+}
+
+/// Per 4-bit mask, its lanes as all-ones words.
+#[cfg(target_arch = "x86_64")]
+const LANE_MASKS: [[u32; 4]; 16] = {
+    let mut t = [[0u32; 4]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let mut l = 0;
+        while l < 4 {
+            if m >> l & 1 != 0 {
+                t[m][l] = u32::MAX;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// Bits 0–3 of `lanes` as bits 0, 2, 4 and 6 ([`colour_lanes`]' inverse).
+#[inline(always)]
+fn row_bits(lanes: u32) -> u64 {
+    let x = lanes as u64 & 0x0F;
+    let x = (x | x << 2) & 0x33;
+    (x | x << 1) & 0x55
 }
 
 /// Results of a row of four cells: new positions (x, y, z lanes), update lengths, forces
