@@ -14,6 +14,7 @@
 
 use rayon::prelude::*;
 
+use crate::bits::ones;
 use crate::lattice::Lattice;
 
 /// Cells per block edge.
@@ -207,10 +208,7 @@ impl BlockGrid {
         for (p, &b) in parts.iter().zip(&dirty) {
             self.src[b as usize] = [0; BLOCK];
             let (bx, by, bz) = self.coords(b as usize);
-            let mut present = p.present;
-            while present != 0 {
-                let d = present.trailing_zeros() as usize;
-                present &= present - 1;
+            for d in ones(p.present) {
                 // The neighbour d − 1 along each axis, skipped outside the grid.
                 let (x, y, z) = (bx + d % 3, by + d / 3 % 3, bz + d / 9);
                 if (1..=self.nbx).contains(&x)

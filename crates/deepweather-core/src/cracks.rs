@@ -18,6 +18,7 @@
 
 use std::io::Write;
 
+use crate::bits::ones;
 use crate::error::OutputError;
 use crate::fasthash::FastMap;
 use rayon::prelude::*;
@@ -191,34 +192,46 @@ impl CrackSet {
             let key = self.key(self.points[p as usize]);
             self.grid.entry(key).or_default().push(p);
         }
-        let near: Vec<Vec<u32>> = {
+        // The queries also find each point's nearest, which needs nothing the joins change.
+        let near: Vec<(Option<u32>, Vec<u32>)> = {
             let cs = &*self;
             placed
                 .par_iter()
                 .with_min_len(64)
-                .map(|&p| cs.near(cs.points[p as usize], r, p))
+                .map(|&p| {
+                    let pos = cs.points[p as usize];
+                    let near = cs.near(pos, r, p);
+                    (cs.nearest(pos, &near), near)
+                })
                 .collect()
         };
-        // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits them.
-        let mut segments: Vec<(u32, u32)> = Vec::new();
-        for (&p, near) in placed.iter().zip(&near) {
-            self.join(p, near, &mut segments);
+        for (&p, (nearest, near)) in placed.iter().zip(&near) {
+            self.join(p, *nearest, near);
         }
-        segments
+        // Segments p–q whose crossing springs break (step 3.3), in the order the paper visits
+        // them: each point with each point within r before it.
+        placed
+            .par_iter()
+            .zip(&near)
+            .flat_map_iter(|(&p, (_, near))| near.iter().map(move |&q| (p, q)))
+            .collect()
     }
 
-    /// Steps 3.1, 3.2 and 4 for point `p`, given the assigned points within r before it
-    /// (`near`): it joins the nearest one's crack or starts a crack, every point within r
-    /// joins, cracks sharing points merge, and the segments p–q are appended.
-    fn join(&mut self, p: u32, near: &[u32], segments: &mut Vec<(u32, u32)>) {
-        let pi = p as usize;
-        let pos = self.points[pi];
-        // Step 3.1: join the nearest crack within r, or start one.
-        let nearest = near.iter().copied().min_by(|&a, &b| {
+    /// The nearest of the points `near` to `pos` (the lower id of equally near ones).
+    fn nearest(&self, pos: [f32; 3], near: &[u32]) -> Option<u32> {
+        near.iter().copied().min_by(|&a, &b| {
             dist2(self.points[a as usize], pos)
                 .total_cmp(&dist2(self.points[b as usize], pos))
                 .then(a.cmp(&b))
-        });
+        })
+    }
+
+    /// Steps 3.1, 3.2 and 4 for point `p`, given the assigned points within r before it
+    /// (`near`) and the nearest of them: it joins that one's crack or starts a crack, every
+    /// point within r joins, and cracks sharing points merge.
+    fn join(&mut self, p: u32, nearest: Option<u32>, near: &[u32]) {
+        let pi = p as usize;
+        // Step 3.1: join the nearest crack within r, or start one.
         let cur = match nearest {
             Some(q) => {
                 self.link[pi] = q;
@@ -243,7 +256,6 @@ impl CrackSet {
                 self.parent[hi as usize] = lo;
                 self.count -= 1;
             }
-            segments.push((p, q));
         }
     }
 
@@ -385,10 +397,7 @@ fn crossing_springs(
                 // springs are none).
                 let b = box_index([ix - lo[0], iy - lo[1], kz - lo[2]]);
                 let out_of_box = row_out | leaving(0, ix, &lo, &hi);
-                let mut ks = springs[b] & EVEN_DIRECTIONS & !out_of_box;
-                while ks != 0 {
-                    let k = ks.trailing_zeros() as usize;
-                    ks &= ks - 1;
+                for k in ones(springs[b] & EVEN_DIRECTIONS & !out_of_box) {
                     let c = (b as isize + BOX_STRIDE[k]) as usize;
                     // Written whether or not the spring counts, and kept if it does: the
                     // test is too unpredictable to branch on.
@@ -538,12 +547,7 @@ unsafe fn cross_lanes(
         let cq = [0, 1, 2].map(|k| _mm256_add_ps(q0[k], _mm256_mul_ps(t, v[k])));
         let dd = [0, 1, 2].map(|k| _mm256_sub_ps(cp[k], cq[k]));
         ok = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LT_OQ>(dot(&dd, &dd), dmax2));
-        let mut hits = _mm256_movemask_ps(ok) as u32 & live;
-        while hits != 0 {
-            let l = hits.trailing_zeros() as usize;
-            hits &= hits - 1;
-            out.push(c.id[i + l]);
-        }
+        out.extend(ones(_mm256_movemask_ps(ok) as u32 & live).map(|l| c.id[i + l]));
     }
 }
 
@@ -690,7 +694,8 @@ mod tests {
             }
             let pos = cs.points[pi];
             let near = cs.near(pos, r, u32::MAX);
-            cs.join(p, &near, &mut segments);
+            cs.join(p, cs.nearest(pos, &near), &near);
+            segments.extend(near.iter().map(|&q| (p, q)));
             let key = cs.key(pos);
             cs.grid.entry(key).or_default().push(p);
         }

@@ -27,6 +27,7 @@
 //! y up, z depth into the wall with z = 0 at the exterior face.
 
 pub mod bandwidth;
+pub mod bits;
 pub mod blocks;
 pub mod breakage;
 pub mod calibrate;

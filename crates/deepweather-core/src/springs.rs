@@ -24,6 +24,7 @@
 
 use rayon::prelude::*;
 
+use crate::bits::ones;
 use crate::blocks::{BlockGrid, CellMask, BLOCK};
 use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
@@ -1102,11 +1103,8 @@ impl Kernel<'_> {
                     let lanes = (1u32 << lanes_in_row) - 1;
                     let movable = colour_lanes(row_cells & buf.movable[kz - z0] >> shift) & lanes;
                     let rigid = colour_lanes(row_cells & buf.rigid_cells[kz - z0] >> shift) & lanes;
-                    let mut r = rigid;
-                    while r != 0 {
-                        out.rigid.push(buf.id[base + r.trailing_zeros() as usize]);
-                        r &= r - 1;
-                    }
+                    out.rigid
+                        .extend(ones(rigid).map(|lane| buf.id[base + lane]));
                     if movable != 0 {
                         rows[nrows] = (kz, iy, base, movable, row_slot(cx, iy - y0, kz - z0));
                         nrows += 1;
@@ -1224,12 +1222,8 @@ impl Kernel<'_> {
             out.evals += (movable >> lane & 1) as u64 * res.evals[lane] as u64;
         }
         out.updates += movable.count_ones() as u64;
-        let mut bad = movable & !finite;
-        while bad != 0 {
-            let lane = bad.trailing_zeros() as usize;
-            bad &= bad - 1;
-            out.bad.push(buf.id[base + lane]);
-        }
+        out.bad
+            .extend(ones(movable & !finite).map(|lane| buf.id[base + lane]));
         let write = movable & finite & moved;
         if write == 0 {
             return;
@@ -1240,10 +1234,7 @@ impl Kernel<'_> {
         let fresh = write & !colour_lanes(buf.stamped[lz] >> shift);
         if fresh != 0 {
             buf.stamped[lz] |= row_bits(fresh) << shift;
-            let mut lanes = fresh;
-            while lanes != 0 {
-                let lane = lanes.trailing_zeros() as usize;
-                lanes &= lanes - 1;
+            for lane in ones(fresh) {
                 let (li, v) = (base + lane, buf.id[base + lane] as usize);
                 // SAFETY: voxel v is in block b: only this worker touches its start
                 // position and stamp in this pass (see [`Shared`]).
@@ -1265,10 +1256,7 @@ impl Kernel<'_> {
         {
             blend_row(&mut dst[row.clone()], &res.p[a], write);
         }
-        let mut lanes = write;
-        while lanes != 0 {
-            let lane = lanes.trailing_zeros() as usize;
-            lanes &= lanes - 1;
+        for lane in ones(write) {
             let v = buf.id[base + lane] as usize;
             // SAFETY: as above, for its position.
             unsafe { *self.pos.0.add(v) = [res.p[0][lane], res.p[1][lane], res.p[2][lane]] };
@@ -1276,12 +1264,8 @@ impl Kernel<'_> {
         let far = write & far;
         out.moved[lz] |= row_bits(far) << shift;
         if keep_moved {
-            let mut lanes = far;
-            while lanes != 0 {
-                let lane = lanes.trailing_zeros() as usize;
-                lanes &= lanes - 1;
-                out.moved_ids.push(buf.id[base + lane]);
-            }
+            out.moved_ids
+                .extend(ones(far).map(|lane| buf.id[base + lane]));
         }
     }
 
