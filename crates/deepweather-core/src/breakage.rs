@@ -21,7 +21,8 @@ use rayon::prelude::*;
 use crate::lattice::NEIGHBOURS;
 use crate::sim::StepContext;
 use crate::springs::{
-    break_springs, length2_between, partner, rest_length_of, strain, strides, PairEnd, PairTable,
+    break_springs, length2_between, partner, rest_length_of, strain, strides, Listed, PairEnd,
+    PairTable,
 };
 use crate::state::State;
 
@@ -74,7 +75,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // ends (the local-maximum rule of sequential lattice fracture: cracks advance one
     // spring per voxel per step and localise instead of smearing damage).
     // In chunks of voxels, so the results are a few hundred short lists in voxel order.
-    let found: Vec<Vec<(u32, u8)>> = solver
+    let found: Vec<Vec<Listed>> = solver
         .touched
         .par_chunks(1024)
         .map(|chunk| {
@@ -100,7 +101,11 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     if r > 1.0 {
                         let m = *mv.get_or_insert_with(|| max_ratio(v));
                         if r >= m || r >= max_ratio(w) {
-                            out.push((v as u32, k as u8));
+                            out.push(Listed {
+                                v: v as u32,
+                                w: w as u32,
+                                k: k as u8,
+                            });
                         }
                     }
                 }
@@ -108,7 +113,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             out
         })
         .collect();
-    let ends = break_springs(lattice, voxels, &found, events, solver);
+    let ends = break_springs(voxels, &found, events, solver);
     cracks.add_points(&ends, &voxels.pos);
 }
 

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 
 use crate::lattice::{Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::sim::StepContext;
-use crate::springs::break_springs;
+use crate::springs::{break_springs, Listed};
 use crate::state::State;
 use crate::voxel::VoxelSet;
 
@@ -336,8 +336,7 @@ pub fn segments_cross(p0: [f32; 3], p1: [f32; 3], q0: [f32; 3], q1: [f32; 3], dm
 }
 
 /// Appends to `out` the intact springs crossing segment a–b between the crack points of
-/// voxels `va` and `vb` (paper step 3.3), as (voxel, direction) with the direction's even
-/// member.
+/// voxels `va` and `vb` (paper step 3.3), each listed from its end whose direction is even.
 ///
 /// A spring crosses the segment when the two come closer than h/2 with both closest points in
 /// the middle 80 % of their lengths. The segment is at most r = 1.5·h long, so the two voxels
@@ -350,7 +349,7 @@ fn crossing_springs(
     (a, va): ([f32; 3], u32),
     (b, vb): ([f32; 3], u32),
     cands: &mut Candidates,
-    out: &mut Vec<(u32, u8)>,
+    out: &mut Vec<Listed>,
 ) {
     let h = lattice.h as f32;
     let ca = lattice.coords(voxels.cell[va as usize] as usize);
@@ -406,7 +405,11 @@ fn crossing_springs(
                         cands.q0[i][n_cands] = p[i];
                         cands.q1[i][n_cands] = q[i];
                     }
-                    cands.id[n_cands] = (id[b], k as u8);
+                    cands.id[n_cands] = Listed {
+                        v: id[b],
+                        w: id[c],
+                        k: k as u8,
+                    };
                     n_cands += (springs[c] >> (k ^ 1) & 1) as usize;
                 }
             }
@@ -448,12 +451,12 @@ const BOX_STRIDE: [isize; NEIGHBOURS] = {
 const MAX_CANDIDATES: usize = 248;
 
 /// The springs a crack segment is tested against ([`crossing_springs`]): their ends'
-/// positions by axis and (voxel, direction), in the order found. Scratch of one thread,
+/// positions by axis and the springs, in the order found. Scratch of one thread,
 /// reused from segment to segment (only the first ones found count).
 struct Candidates {
     q0: [[f32; MAX_CANDIDATES]; 3],
     q1: [[f32; MAX_CANDIDATES]; 3],
-    id: [(u32, u8); MAX_CANDIDATES],
+    id: [Listed; MAX_CANDIDATES],
     /// Whether the tests run in AVX vectors ([`cross_lanes`]).
     lanes: bool,
 }
@@ -467,7 +470,7 @@ impl Candidates {
         Box::new(Candidates {
             q0: [[0.0; MAX_CANDIDATES]; 3],
             q1: [[0.0; MAX_CANDIDATES]; 3],
-            id: [(0, 0); MAX_CANDIDATES],
+            id: [Listed::default(); MAX_CANDIDATES],
             lanes,
         })
     }
@@ -488,7 +491,7 @@ unsafe fn cross_lanes(
     dmax: f32,
     c: &Candidates,
     n: usize,
-    out: &mut Vec<(u32, u8)>,
+    out: &mut Vec<Listed>,
 ) {
     use std::arch::x86_64::*;
     let set = |x: f32| _mm256_set1_ps(x);
@@ -621,7 +624,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let segments = cs.cluster(|v| voxels.in_wall(v as usize), r);
     // Step 3.3: springs crossing each segment p–q break. In chunks of segments, so the
     // results are a few hundred lists in segment order, not one per segment.
-    let found: Vec<Vec<(u32, u8)>> = {
+    let found: Vec<Vec<Listed>> = {
         let (cs, vx) = (&*cs, &*voxels);
         segments
             .par_chunks(SEGMENTS_PER_TASK)
@@ -641,7 +644,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             })
             .collect()
     };
-    let ends = break_springs(lattice, voxels, &found, events, solver);
+    let ends = break_springs(voxels, &found, events, solver);
     cs.crossing_broken += ends.len() as u64 / 2;
 }
 
@@ -829,9 +832,13 @@ mod tests {
                         c.q0[k][i] = q0[k];
                         c.q1[k][i] = q1[k];
                     }
-                    c.id[i] = (i as u32, (round % 9 * 2) as u8);
+                    c.id[i] = Listed {
+                        v: i as u32,
+                        w: i as u32 + 1,
+                        k: (round % 9 * 2) as u8,
+                    };
                 }
-                let want: Vec<(u32, u8)> = (0..n)
+                let want: Vec<Listed> = (0..n)
                     .filter(|&i| {
                         let q = |e: &[[f32; MAX_CANDIDATES]; 3]| [e[0][i], e[1][i], e[2][i]];
                         segments_cross(p0, p1, q(&c.q0), q(&c.q1), 0.5 * h)

@@ -366,24 +366,36 @@ pub fn partner(
     Some(w as usize)
 }
 
-/// Breaks the intact springs of `found` (lists of voxel and direction), one by one in order:
-/// a spring met again, from either end, is already broken and skipped. Counts them in
-/// `events` (the run's and the step's) and hands their ends to the solver (its broken ends
-/// and next seeds). Returns the two ends of each spring broken, in order (the listed voxel
-/// first), flat.
+/// A spring listed to break: the voxel it is listed from, its direction there and the voxel
+/// at its other end (the lattice neighbour in that direction).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Listed {
+    pub v: u32,
+    pub w: u32,
+    pub k: u8,
+}
+
+/// Breaks the intact springs of `found`, one by one in order: a spring met again, from
+/// either end, is already broken and skipped. Counts them in `events` (the run's and the
+/// step's) and hands their ends to the solver (its broken ends and next seeds). Returns the
+/// two ends of each spring broken, in order (the listed voxel first), flat.
+///
+/// The listings carry the other end, so a spring is intact when both ends' bits are set, as
+/// [`partner`] finds it, without looking the other end up again.
 pub fn break_springs(
-    lattice: &Lattice,
     voxels: &mut VoxelSet,
-    found: &[Vec<(u32, u8)>],
+    found: &[Vec<Listed>],
     events: &mut EventCounters,
     solver: &mut SolverState,
 ) -> Vec<u32> {
-    let stride = strides(lattice);
+    let springs = &mut voxels.springs;
     let mut ends = Vec::new();
-    for &(v, k) in found.iter().flatten() {
-        if let Some(w) = partner(lattice, voxels, &stride, v as usize, k as usize) {
-            voxels.break_spring(lattice, v, k as usize);
-            ends.extend_from_slice(&[v, w as u32]);
+    for &Listed { v, w, k } in found.iter().flatten() {
+        let (bv, bw) = (1u32 << k, 1u32 << (k ^ 1));
+        if springs[v as usize] & bv != 0 && springs[w as usize] & bw != 0 {
+            springs[v as usize] &= !bv;
+            springs[w as usize] &= !bw;
+            ends.extend_from_slice(&[v, w]);
         }
     }
     let n = ends.len() as u64 / 2;
