@@ -1947,6 +1947,34 @@ pub fn kinetic_energy_j(state: &State, materials: &MaterialTable) -> f64 {
 mod tests {
     use super::*;
 
+    /// A spring listed more than once, from either end, breaks once, at its first listing; a
+    /// spring intact at one end only is not broken, and its bit stays.
+    #[test]
+    fn a_spring_listed_twice_breaks_once() {
+        // Voxels 0, 1, 2 in a row along x (direction 0 is +x, 1 is −x): springs 0–1 and 1–2.
+        // Voxels 3 and 4: only 3's half of their spring is intact.
+        let mut voxels = VoxelSet::default();
+        for v in 0..5 {
+            voxels.push(MaterialId::Brick, v, [v as f32, 0.0, 0.0]);
+        }
+        voxels.springs = vec![0b01, 0b11, 0b10, 0b01, 0b00];
+        let at = |v, w, k| Listed { v, w, k };
+        let found = vec![
+            vec![at(1, 0, 1), at(0, 1, 0), at(3, 4, 0)],
+            vec![at(1, 2, 0), at(0, 1, 0), at(2, 1, 1)],
+        ];
+        let mut events = EventCounters::default();
+        let mut solver = SolverState::default();
+        let ends = break_springs(&mut voxels, &found, &mut events, &mut solver);
+        assert_eq!(ends, [1, 0, 1, 2]);
+        assert_eq!(voxels.springs, [0, 0, 0, 0b01, 0]);
+        assert_eq!((events.springs_broken, events.broken_this_step), (2, 2));
+        assert_eq!(
+            (solver.broken_ends.as_slice(), solver.seeds.as_slice()),
+            (&ends[..], &ends[..])
+        );
+    }
+
     /// A block buffer of jittered lattice positions with random materials, frost damage,
     /// broken springs, gone cells and growth; `uniform`: one material and piece (no
     /// interfaces).
