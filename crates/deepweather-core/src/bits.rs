@@ -1,15 +1,15 @@
 //! A bit mask as the set of its set bits' indices: the lanes of a vector, the directions of
 //! a voxel's springs, the neighbours of a block.
 
-/// The indices of the set bits of `mask`, ascending.
+/// The indices of the set bits of `mask` (32 or 64 bits), ascending.
 #[inline(always)]
-pub fn ones(mask: u32) -> Ones {
-    Ones(mask)
+pub fn ones(mask: impl Into<u64>) -> Ones {
+    Ones(mask.into())
 }
 
 /// The iterator of [`ones`].
 #[derive(Clone, Copy, Debug)]
-pub struct Ones(u32);
+pub struct Ones(u64);
 
 impl Iterator for Ones {
     type Item = usize;
@@ -39,10 +39,12 @@ mod tests {
 
     #[test]
     fn the_set_bits_ascending() {
-        assert_eq!(ones(0).count(), 0);
-        assert_eq!(ones(0b1011_0001).collect::<Vec<_>>(), [0, 4, 5, 7]);
-        assert_eq!(ones(1 << 31).collect::<Vec<_>>(), [31]);
+        assert_eq!(ones(0u32).count(), 0);
+        assert_eq!(ones(0b1011_0001u32).collect::<Vec<_>>(), [0, 4, 5, 7]);
+        assert_eq!(ones(1u32 << 31).collect::<Vec<_>>(), [31]);
         assert!(ones(u32::MAX).eq(0..32));
-        assert_eq!(ones(0x00f0_0f00).len(), 8);
+        assert!(ones(u64::MAX).eq(0..64));
+        assert_eq!(ones(1u64 << 63 | 1 << 40).collect::<Vec<_>>(), [40, 63]);
+        assert_eq!(ones(0x00f0_0f00u32).len(), 8);
     }
 }

@@ -15,6 +15,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
+use crate::bits::ones;
 use crate::lattice::{Lattice, NEIGHBOURS};
 use crate::scene::Face;
 use crate::sim::StepContext;
@@ -40,6 +41,28 @@ fn face_distance(lattice: &Lattice, faces: &[Face], cell: usize) -> u32 {
         .unwrap_or(0)
 }
 
+/// Fewest voxels per listed end for which [`ascending_distinct`] sorts the list; with more
+/// ends it reads them off a bitmap over the voxels (a pass over 1 bit per voxel instead of a
+/// sort).
+const ENDS_SORTED: usize = 1024;
+
+/// Sorts the voxel ids `ends` (each below `voxels`) and removes repeats.
+fn ascending_distinct(ends: &mut Vec<u32>, voxels: usize) {
+    if ends.len() * ENDS_SORTED < voxels {
+        ends.sort_unstable();
+        ends.dedup();
+        return;
+    }
+    let mut listed = vec![0u64; voxels.div_ceil(64)];
+    for &v in ends.iter() {
+        listed[v as usize / 64] |= 1 << (v % 64);
+    }
+    ends.clear();
+    for (i, &word) in listed.iter().enumerate() {
+        ends.extend(ones(word).map(|b| (64 * i + b) as u32));
+    }
+}
+
 /// Runs the connectivity stage for one step.
 pub fn run(state: &mut State, ctx: &StepContext) {
     if state.events.broken_this_step == 0 {
@@ -57,8 +80,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let faces = &ctx.scene.boundary.fixed;
     let anchored_stamp = (ctx.step as u32).wrapping_add(1);
     let mut ends = std::mem::take(&mut solver.broken_ends);
-    ends.sort_unstable();
-    ends.dedup();
+    ascending_distinct(&mut ends, voxels.len());
     let mut heap: BinaryHeap<(Reverse<u32>, Reverse<u32>)> = BinaryHeap::new();
     let mut visited: Vec<u32> = Vec::new();
     for &start in &ends {
@@ -124,4 +146,35 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
     ends.clear();
     solver.broken_ends = ends;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Both ways (the sort for a few ends, the bitmap for many) give the ids ascending, each
+    /// once, for lists with repeats, the first and the last voxel, and an empty one.
+    #[test]
+    fn ends_come_out_ascending_and_distinct() {
+        let mut s = 12345u64;
+        let mut next = |n: u32| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) % n as u64) as u32
+        };
+        for (voxels, len) in [(100_000, 10), (100_000, 5_000), (70, 200), (64, 64), (1, 3)] {
+            let mut ends: Vec<u32> = (0..len).map(|_| next(voxels)).collect();
+            ends.push(0);
+            ends.push(voxels - 1);
+            let mut want = ends.clone();
+            want.sort();
+            want.dedup();
+            ascending_distinct(&mut ends, voxels as usize);
+            assert_eq!(ends, want, "{len} ends over {voxels} voxels");
+        }
+        let mut none = Vec::new();
+        ascending_distinct(&mut none, 10);
+        assert!(none.is_empty());
+    }
 }
