@@ -33,6 +33,37 @@ impl Iterator for Ones {
 
 impl ExactSizeIterator for Ones {}
 
+/// A set of the ids below a bound, one bit each.
+pub struct BitSet {
+    words: Vec<u64>,
+}
+
+impl BitSet {
+    /// The empty set of ids below `n`.
+    pub fn new(n: usize) -> BitSet {
+        BitSet {
+            words: vec![0; n.div_ceil(64)],
+        }
+    }
+
+    /// Adds `i`; whether it was not in the set.
+    #[inline]
+    pub fn insert(&mut self, i: usize) -> bool {
+        let (w, bit) = (&mut self.words[i / 64], 1u64 << (i % 64));
+        let new = *w & bit == 0;
+        *w |= bit;
+        new
+    }
+
+    /// The ids in the set, ascending.
+    pub fn iter(&self) -> impl Iterator<Item = usize> + '_ {
+        self.words
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &w)| ones(w).map(move |b| 64 * i + b))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -46,5 +77,17 @@ mod tests {
         assert!(ones(u64::MAX).eq(0..64));
         assert_eq!(ones(1u64 << 63 | 1 << 40).collect::<Vec<_>>(), [40, 63]);
         assert_eq!(ones(0x00f0_0f00u32).len(), 8);
+    }
+
+    #[test]
+    fn a_bit_set_holds_each_id_once_and_gives_them_ascending() {
+        let mut set = BitSet::new(130);
+        let added: Vec<bool> = [129, 0, 64, 63, 0, 129, 5]
+            .iter()
+            .map(|&i| set.insert(i))
+            .collect();
+        assert_eq!(added, [true, true, true, true, false, false, true]);
+        assert_eq!(set.iter().collect::<Vec<_>>(), [0, 5, 63, 64, 129]);
+        assert_eq!(BitSet::new(0).iter().count(), 0);
     }
 }

@@ -15,7 +15,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use crate::bits::ones;
+use crate::bits::BitSet;
 use crate::lattice::{Lattice, NEIGHBOURS};
 use crate::scene::Face;
 use crate::sim::StepContext;
@@ -53,14 +53,12 @@ fn ascending_distinct(ends: &mut Vec<u32>, voxels: usize) {
         ends.dedup();
         return;
     }
-    let mut listed = vec![0u64; voxels.div_ceil(64)];
+    let mut listed = BitSet::new(voxels);
     for &v in ends.iter() {
-        listed[v as usize / 64] |= 1 << (v % 64);
+        listed.insert(v as usize);
     }
     ends.clear();
-    for (i, &word) in listed.iter().enumerate() {
-        ends.extend(ones(word).map(|b| (64 * i + b) as u32));
-    }
+    ends.extend(listed.iter().map(|v| v as u32));
 }
 
 /// Runs the connectivity stage for one step.

@@ -18,7 +18,7 @@
 
 use std::io::Write;
 
-use crate::bits::ones;
+use crate::bits::{ones, BitSet};
 use crate::error::OutputError;
 use crate::fasthash::FastMap;
 use rayon::prelude::*;
@@ -92,18 +92,32 @@ impl CrackSet {
     }
 
     /// [`CrackSet::add_point`] for each voxel of `voxels` in order, at its position in
-    /// `pos`; the voxels that already have a point are found in parallel.
+    /// `pos` (one per voxel): the voxels that already have a point are found in parallel, a
+    /// voxel listed again by a bit per voxel, and the new points are appended together.
     pub fn add_points(&mut self, voxels: &[u32], pos: &[[f32; 3]]) {
         let known: Vec<bool> = voxels
             .par_iter()
             .with_min_len(1024)
             .map(|v| self.by_voxel.contains_key(v))
             .collect();
+        let mut listed = BitSet::new(pos.len());
+        let mut new = Vec::new();
         for (&v, known) in voxels.iter().zip(known) {
-            if !known {
-                self.add_point(v, pos[v as usize]);
+            if !known && listed.insert(v as usize) {
+                new.push(v);
             }
         }
+        let first = self.points.len() as u32;
+        let ids = first..first + new.len() as u32;
+        self.by_voxel.reserve(new.len());
+        self.by_voxel.extend(new.iter().copied().zip(ids.clone()));
+        self.points.extend(new.iter().map(|&v| pos[v as usize]));
+        self.voxel.extend_from_slice(&new);
+        let n = self.points.len();
+        self.crack.resize(n, NONE);
+        self.link.resize(n, NONE);
+        self.removed.resize(n, false);
+        self.pending.extend(ids);
     }
 
     fn find(&mut self, mut c: u32) -> u32 {
@@ -683,6 +697,31 @@ pub fn write_cracks_ply(path: &std::path::Path, cracks: &CrackSet) -> Result<(),
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Points added for a list of voxels together are those added one by one in its order:
+    /// a voxel listed twice, or one that already has a point, places none.
+    #[test]
+    fn points_added_together_are_those_added_one_by_one() {
+        let pos: Vec<[f32; 3]> = (0..50).map(|v| [v as f32, 0.5 * v as f32, 0.0]).collect();
+        let (mut together, mut one_by_one) = (CrackSet::default(), CrackSet::default());
+        for cs in [&mut together, &mut one_by_one] {
+            cs.add_point(7, pos[7]);
+            cs.add_point(40, pos[40]);
+        }
+        let voxels = [3, 7, 3, 49, 0, 40, 12, 0, 49, 5];
+        together.add_points(&voxels, &pos);
+        for &v in &voxels {
+            one_by_one.add_point(v, pos[v as usize]);
+        }
+        assert_eq!(together.points.len(), 7);
+        assert_eq!(together.points, one_by_one.points);
+        assert_eq!(together.voxel, one_by_one.voxel);
+        assert_eq!(together.crack, one_by_one.crack);
+        assert_eq!(together.link, one_by_one.link);
+        assert_eq!(together.removed, one_by_one.removed);
+        assert_eq!(together.pending, one_by_one.pending);
+        assert_eq!(together.by_voxel, one_by_one.by_voxel);
+    }
 
     /// Steps 1–4 exactly as the paper orders them, point by point, each query against the
     /// points placed so far: the reference for [`CrackSet::cluster`].
