@@ -714,13 +714,21 @@ mod tests {
             one_by_one.add_point(v, pos[v as usize]);
         }
         assert_eq!(together.points.len(), 7);
-        assert_eq!(together.points, one_by_one.points);
-        assert_eq!(together.voxel, one_by_one.voxel);
-        assert_eq!(together.crack, one_by_one.crack);
-        assert_eq!(together.link, one_by_one.link);
-        assert_eq!(together.removed, one_by_one.removed);
-        assert_eq!(together.pending, one_by_one.pending);
-        assert_eq!(together.by_voxel, one_by_one.by_voxel);
+        assert_same(&together, &one_by_one, "added together");
+    }
+
+    /// Every part of two crack sets is the same.
+    fn assert_same(got: &CrackSet, want: &CrackSet, what: &str) {
+        assert_eq!(got.points, want.points, "{what}: points");
+        assert_eq!(got.voxel, want.voxel, "{what}: voxels");
+        assert_eq!(got.crack, want.crack, "{what}: cracks");
+        assert_eq!(got.link, want.link, "{what}: links");
+        assert_eq!(got.removed, want.removed, "{what}: removed");
+        assert_eq!(got.parent, want.parent, "{what}: parents");
+        assert_eq!(got.pending, want.pending, "{what}: pending");
+        assert_eq!(got.by_voxel, want.by_voxel, "{what}: by voxel");
+        assert_eq!(got.grid, want.grid, "{what}: grid");
+        assert_eq!(got.count, want.count, "{what}: count");
     }
 
     /// Steps 1–4 exactly as the paper orders them, point by point, each query against the
@@ -824,13 +832,7 @@ mod tests {
                 want_segments.len()
             );
             assert_eq!(got_segments, want_segments, "step {step}");
-            assert_eq!(cs.crack, want.crack);
-            assert_eq!(cs.link, want.link);
-            assert_eq!(cs.removed, want.removed);
-            assert_eq!(cs.parent, want.parent);
-            assert_eq!(cs.count, want.count);
-            assert_eq!(cs.by_voxel, want.by_voxel);
-            assert_eq!(cs.grid, want.grid);
+            assert_same(&cs, &want, &format!("step {step}"));
         }
         assert!(cs.removed.iter().any(|&x| x), "some points removed");
         assert!(cs.count > 10, "{} cracks", cs.count);
