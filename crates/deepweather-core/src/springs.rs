@@ -781,15 +781,35 @@ impl Kernel<'_> {
         }
     }
 
-    /// Brings a copy of block `b` made earlier in this stage ([`Kernel::fill`]) up to date:
-    /// re-reads the positions of its halo, which the neighbour blocks update, and of the
-    /// voxels of rigid bricks (the halo's too, harmlessly).
-    fn refresh(&self, buf: &mut Local) {
-        let halo = halo();
-        for (i, &li) in halo.iter().enumerate() {
+    /// Brings a copy of block `b` made earlier in this stage ([`Kernel::fill`]) up to date
+    /// for its sweep: re-reads the positions of the halo cells the sweep reads
+    /// ([`halo_read`]: the neighbours of the cells it updates), which the neighbour blocks
+    /// update, and of the voxels of rigid bricks (the halo's too, harmlessly). A halo cell
+    /// the sweep does not read may stay stale in the copy: the sweep that reads it re-reads
+    /// it first.
+    fn refresh(&self, b: usize, buf: &mut Local) {
+        let cells = self.blocks.cells(b);
+        let mut updated = [0u64; BLOCK];
+        for (u, (&c, &m)) in updated.iter_mut().zip(cells.iter().zip(&buf.movable)) {
+            *u = c & m;
+        }
+        let read = halo_read(&updated);
+        let mut list = [0u16; HALO_CELLS];
+        let mut n = 0;
+        for (lz, &plane) in read.iter().enumerate() {
+            let first = (LOCAL * LOCAL * lz) as u16;
+            for (half, word) in [plane as u64, (plane >> 64) as u64].into_iter().enumerate() {
+                for bit in ones(word) {
+                    list[n] = first + PLANE_INDEX[64 * half + bit];
+                    n += 1;
+                }
+            }
+        }
+        let list = &list[..n];
+        for (i, &li) in list.iter().enumerate() {
             // The positions come from anywhere in the voxels (a neighbour block's, written
             // in the pass before): each is fetched a few cells ahead of its use.
-            if let Some(&ahead) = halo.get(i + REFRESH_AHEAD) {
+            if let Some(&ahead) = list.get(i + REFRESH_AHEAD) {
                 prefetch_raw(self.pos.0, self.voxels, buf.id[ahead as usize] as usize);
             }
             self.reread(buf, li as usize);
@@ -1618,23 +1638,62 @@ const PURE: u8 = 3;
 /// How many halo cells ahead [`Kernel::refresh`] fetches a position.
 const REFRESH_AHEAD: usize = 16;
 
-/// The local indices of the halo of a [`Local`] buffer.
-fn halo() -> &'static [u16] {
-    static HALO: std::sync::OnceLock<Vec<u16>> = std::sync::OnceLock::new();
-    HALO.get_or_init(|| {
-        let edge = |i: usize| i == 0 || i == LOCAL - 1;
-        let mut h = Vec::new();
-        for lz in 0..LOCAL {
-            for ly in 0..LOCAL {
-                for lx in 0..LOCAL {
-                    if edge(lx) || edge(ly) || edge(lz) {
-                        h.push(local_index(lx, ly, lz) as u16);
-                    }
-                }
-            }
+/// Cells of the halo of a [`Local`] buffer.
+const HALO_CELLS: usize = LOCAL * LOCAL * LOCAL - BLOCK * BLOCK * BLOCK;
+
+/// A plane of a [`Local`] buffer, cell (lx, ly) at bit lx + LOCAL·ly.
+type PlaneMask = u128;
+
+/// The local index of the cell of each bit of a [`PlaneMask`] in plane 0.
+const PLANE_INDEX: [u16; LOCAL * LOCAL] = {
+    let mut t = [0u16; LOCAL * LOCAL];
+    let mut bit = 0;
+    while bit < LOCAL * LOCAL {
+        t[bit] = local_index(bit % LOCAL, bit / LOCAL, 0) as u16;
+        bit += 1;
+    }
+    t
+};
+
+/// The halo cells of a [`Local`] buffer that a sweep of the block's cells `updated` reads:
+/// their neighbours in the 18 lattice directions ([`OFFSETS`]: in the cell's plane the 3 × 3
+/// square around it, in the planes above and below the cross of five), plane by plane (lz
+/// of the buffer).
+fn halo_read(updated: &CellMask) -> [PlaneMask; LOCAL] {
+    // The cells in the buffer's frame: cell (x, y, z) of the block is (x + 1, y + 1, z + 1).
+    let mut out = [0 as PlaneMask; LOCAL];
+    for (z, &m) in updated.iter().enumerate() {
+        if m == 0 {
+            continue;
         }
-        h
-    })
+        let mut p: PlaneMask = 0;
+        for y in 0..BLOCK {
+            p |= (((m >> (BLOCK * y)) & 0xFF) as PlaneMask) << (1 + LOCAL * (y + 1));
+        }
+        // The cells are at lx, ly in 1..=BLOCK, so a shift by a cell or a row stays in the
+        // plane's LOCAL × LOCAL cells.
+        let row = p | p << 1 | p >> 1;
+        let cross = row | p << LOCAL | p >> LOCAL;
+        let square = row | row << LOCAL | row >> LOCAL;
+        out[z] |= cross;
+        out[z + 1] |= square;
+        out[z + 2] |= cross;
+    }
+    // Of the planes between the two faces, only the edge rows and columns are halo.
+    const ROWS: PlaneMask = ((1 << LOCAL) - 1) | ((1 << LOCAL) - 1) << (LOCAL * (LOCAL - 1));
+    const SHELL: PlaneMask = {
+        let mut m = ROWS;
+        let mut y = 1;
+        while y < LOCAL - 1 {
+            m |= 1 << (LOCAL * y) | 1 << (LOCAL * y + LOCAL - 1);
+            y += 1;
+        }
+        m
+    };
+    for plane in &mut out[1..LOCAL - 1] {
+        *plane &= SHELL;
+    }
+    out
 }
 
 impl Local {
@@ -1808,7 +1867,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     if fresh {
                         kern.fill(b, buf);
                     } else {
-                        kern.refresh(buf);
+                        kern.refresh(b, buf);
                     }
                     kern.sweep_block(b, last, buf)
                 }
@@ -1946,6 +2005,66 @@ pub fn kinetic_energy_j(state: &State, materials: &MaterialTable) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The halo cells a refresh re-reads are exactly the halo cells within one lattice
+    /// direction of a cell being updated: for no cell, one cell (at a face, an edge, a
+    /// corner and inside the block), whole blocks and random sets.
+    #[test]
+    fn the_halo_read_is_the_neighbours_of_the_updated_cells() {
+        let brute = |updated: &CellMask| {
+            let mut out = [0 as PlaneMask; LOCAL];
+            for (z, &m) in updated.iter().enumerate() {
+                for c in ones(m) {
+                    let (x, y) = (c % BLOCK + 1, c / BLOCK + 1);
+                    for o in OFFSETS {
+                        let (lx, ly, lz) = (
+                            (x as i32 + o[0]) as usize,
+                            (y as i32 + o[1]) as usize,
+                            (z as i32 + 1 + o[2]) as usize,
+                        );
+                        let edge = |i: usize| i == 0 || i == LOCAL - 1;
+                        if edge(lx) || edge(ly) || edge(lz) {
+                            out[lz] |= 1 << (lx + LOCAL * ly);
+                        }
+                    }
+                }
+            }
+            out
+        };
+        let mut cases: Vec<CellMask> = vec![[0; BLOCK], [u64::MAX; BLOCK]];
+        for (x, y, z) in [
+            (0, 0, 0),
+            (7, 7, 7),
+            (0, 3, 4),
+            (2, 7, 5),
+            (3, 4, 0),
+            (3, 4, 5),
+        ] {
+            let mut m = [0; BLOCK];
+            m[z] = 1 << (x + BLOCK * y);
+            cases.push(m);
+        }
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..200 {
+            let mut m = [0; BLOCK];
+            for w in &mut m {
+                s = crate::rng::mix64(s);
+                // Sparse and dense sets.
+                *w = s & crate::rng::mix64(s ^ 1) & crate::rng::mix64(s ^ 2);
+            }
+            cases.push(m);
+        }
+        for m in &cases {
+            assert_eq!(halo_read(m), brute(m), "updated {m:x?}");
+        }
+        // A whole block reads the whole halo but its eight corners (no lattice direction
+        // has three non-zero components).
+        let all: u32 = halo_read(&[u64::MAX; BLOCK])
+            .iter()
+            .map(|p| p.count_ones())
+            .sum();
+        assert_eq!(all as usize, HALO_CELLS - 8);
+    }
 
     /// A spring listed more than once, from either end, breaks once, at its first listing; a
     /// spring intact at one end only is not broken, and its bit stays.
