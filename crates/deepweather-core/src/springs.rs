@@ -219,9 +219,11 @@ pub struct SolverState {
     pub isa_limit: Option<Isa>,
 }
 
-/// Most memory the kept block copies ([`BlockCache`]) take, bytes: 1,927 copies with their
-/// [`Pre`] (as many as 64 MB held before they carried it).
-const CACHE_BYTES: usize = 78 << 20;
+/// Most memory the kept block copies ([`BlockCache`]) take, bytes: 4,744 copies with their
+/// [`Pre`]. The pool grows only to the blocks a step sweeps: ~31 MB in the standard-wall
+/// bench, ~110 MB in large-wall's, where 78 MB (the budget until the seventeenth sitting)
+/// left 7,768 of the 36,271 block sweeps of step 3 to copy their block whole (2,397 now).
+const CACHE_BYTES: usize = 192 << 20;
 
 /// Copies of blocks ([`Local`]) kept over the sweeps of one step: the first sweep of a block
 /// in a step copies it whole ([`Kernel::fill`]); later ones re-read only the positions its
