@@ -795,18 +795,8 @@ impl Kernel<'_> {
         for (u, (&c, &m)) in updated.iter_mut().zip(cells.iter().zip(&buf.movable)) {
             *u = c & m;
         }
-        let read = halo_read(&updated);
         let mut list = [0u16; HALO_CELLS];
-        let mut n = 0;
-        for (lz, &plane) in read.iter().enumerate() {
-            let first = (LOCAL * LOCAL * lz) as u16;
-            for (half, word) in [plane as u64, (plane >> 64) as u64].into_iter().enumerate() {
-                for bit in ones(word) {
-                    list[n] = first + PLANE_INDEX[64 * half + bit];
-                    n += 1;
-                }
-            }
-        }
+        let n = halo_list(&halo_read(&updated), &mut list);
         let list = &list[..n];
         for (i, &li) in list.iter().enumerate() {
             // The positions come from anywhere in the voxels (a neighbour block's, written
@@ -1698,6 +1688,22 @@ fn halo_read(updated: &CellMask) -> [PlaneMask; LOCAL] {
     out
 }
 
+/// The local indices of the cells of `read` ([`halo_read`]), plane by plane, into `list`;
+/// how many.
+fn halo_list(read: &[PlaneMask; LOCAL], list: &mut [u16; HALO_CELLS]) -> usize {
+    let mut n = 0;
+    for (lz, &plane) in read.iter().enumerate() {
+        let first = (LOCAL * LOCAL * lz) as u16;
+        for (half, word) in [plane as u64, (plane >> 64) as u64].into_iter().enumerate() {
+            for bit in ones(word) {
+                list[n] = first + PLANE_INDEX[64 * half + bit];
+                n += 1;
+            }
+        }
+    }
+    n
+}
+
 impl Local {
     /// Bytes of one buffer.
     const BYTES: usize = (LOCAL * LOCAL * LOCAL + 8) * 4 * 9;
@@ -2009,8 +2015,9 @@ mod tests {
     use super::*;
 
     /// The halo cells a refresh re-reads are exactly the halo cells within one lattice
-    /// direction of a cell being updated: for no cell, one cell (at a face, an edge, a
-    /// corner and inside the block), whole blocks and random sets.
+    /// direction of a cell being updated, for no cell, one cell (at a face, an edge, a
+    /// corner and inside the block), whole blocks and random sets; and the list it reads
+    /// them by holds their local indices.
     #[test]
     fn the_halo_read_is_the_neighbours_of_the_updated_cells() {
         let brute = |updated: &CellMask| {
@@ -2047,25 +2054,56 @@ mod tests {
             cases.push(m);
         }
         let mut s = 0x9e37_79b9_7f4a_7c15u64;
-        for _ in 0..200 {
+        for i in 0..200 {
             let mut m = [0; BLOCK];
             for w in &mut m {
+                // Each cell in with probability 1/2, 1/4, … 1/32 (sparse and dense sets).
                 s = crate::rng::mix64(s);
-                // Sparse and dense sets.
-                *w = s & crate::rng::mix64(s ^ 1) & crate::rng::mix64(s ^ 2);
+                *w = s;
+                for j in 0..i % 5 {
+                    *w &= crate::rng::mix64(s ^ (j + 1));
+                }
             }
             cases.push(m);
         }
         for m in &cases {
             assert_eq!(halo_read(m), brute(m), "updated {m:x?}");
         }
-        // A whole block reads the whole halo but its eight corners (no lattice direction
-        // has three non-zero components).
-        let all: u32 = halo_read(&[u64::MAX; BLOCK])
+        // The refresh's list holds the local indices of the cells read, each once: for a
+        // whole block the whole halo but its eight corners (no lattice direction has three
+        // non-zero components), for a cell at a block corner its 12 neighbours in the halo.
+        let listed = |m: &CellMask| {
+            let mut list = [0u16; HALO_CELLS];
+            let n = halo_list(&halo_read(m), &mut list);
+            let mut got: Vec<usize> = list[..n].iter().map(|&li| li as usize).collect();
+            got.sort_unstable();
+            got
+        };
+        let edge = |i: usize| i == 0 || i == LOCAL - 1;
+        let mut want = Vec::new();
+        for lz in 0..LOCAL {
+            for ly in 0..LOCAL {
+                for lx in 0..LOCAL {
+                    if (1..3).contains(&[lx, ly, lz].iter().filter(|&&i| edge(i)).count()) {
+                        want.push(local_index(lx, ly, lz));
+                    }
+                }
+            }
+        }
+        want.sort_unstable();
+        assert_eq!(want.len(), HALO_CELLS - 8);
+        assert_eq!(listed(&[u64::MAX; BLOCK]), want);
+        let mut corner = [0u64; BLOCK];
+        corner[0] = 1;
+        let mut want: Vec<usize> = OFFSETS
             .iter()
-            .map(|p| p.count_ones())
-            .sum();
-        assert_eq!(all as usize, HALO_CELLS - 8);
+            .map(|o| [1 + o[0], 1 + o[1], 1 + o[2]].map(|i| i as usize))
+            .filter(|c| c.contains(&0))
+            .map(|c| local_index(c[0], c[1], c[2]))
+            .collect();
+        want.sort_unstable();
+        assert_eq!(want.len(), 12);
+        assert_eq!(listed(&corner), want);
     }
 
     /// A spring listed more than once, from either end, breaks once, at its first listing; a
