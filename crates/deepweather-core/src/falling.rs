@@ -119,7 +119,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                 for k in 0..NEIGHBOURS {
                     if let Some(w) = partner(lattice, voxels, &stride, v as usize, k) {
                         if solver.stamp[w] == epoch2 {
-                            voxels.break_spring(lattice, v, k);
+                            voxels.break_spring(v, w as u32, k);
                             events.springs_broken += 1;
                         }
                     }

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 
 use crate::bits::ones;
 use crate::blocks::{BlockGrid, CellMask, BLOCK};
-use crate::lattice::{rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
+use crate::lattice::{opposite, rest_factor, Lattice, EMPTY, NEIGHBOURS, OFFSETS};
 use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::phases;
 use crate::prefetch::{prefetch, prefetch_raw};
@@ -328,7 +328,7 @@ pub fn debond_rust(lattice: &Lattice, voxels: &mut VoxelSet, solver: &mut Solver
         if let Some(w) = partner(lattice, voxels, &stride, v as usize, k) {
             let m = voxels.material[w];
             if m != MaterialId::Rust as u8 && m != MaterialId::Iron as u8 {
-                voxels.break_spring(lattice, v, k);
+                voxels.break_spring(v, w as u32, k);
                 solver.debonded += 1;
                 solver.debonded_ends.push(v);
                 solver.debonded_ends.push(w as u32);
@@ -390,13 +390,12 @@ pub fn break_springs(
     events: &mut EventCounters,
     solver: &mut SolverState,
 ) -> Vec<u32> {
-    let springs = &mut voxels.springs;
     let mut ends = Vec::new();
     for &Listed { v, w, k } in found.iter().flatten() {
-        let (bv, bw) = (1u32 << k, 1u32 << (k ^ 1));
-        if springs[v as usize] & bv != 0 && springs[w as usize] & bw != 0 {
-            springs[v as usize] &= !bv;
-            springs[w as usize] &= !bw;
+        let k = k as usize;
+        let s = &voxels.springs;
+        if s[v as usize] >> k & 1 != 0 && s[w as usize] >> opposite(k) & 1 != 0 {
+            voxels.break_spring(v, w, k);
             ends.extend_from_slice(&[v, w]);
         }
     }

@@ -109,12 +109,12 @@ impl VoxelSet {
         }
     }
 
-    /// Breaks the spring of `v` in direction `k` at both ends.
-    pub fn break_spring(&mut self, lattice: &Lattice, v: VoxelId, k: usize) {
+    /// Breaks the spring of `v` in direction `k`, whose other end is `w` (its lattice
+    /// neighbour in that direction), at both ends.
+    #[inline]
+    pub fn break_spring(&mut self, v: VoxelId, w: VoxelId, k: usize) {
         self.springs[v as usize] &= !(1 << k);
-        if let Some(w) = lattice.neighbour_voxel(self.cell[v as usize] as usize, k) {
-            self.springs[w as usize] &= !(1 << opposite(k));
-        }
+        self.springs[w as usize] &= !(1 << opposite(k));
     }
 
     /// Intact springs, each counted once.
