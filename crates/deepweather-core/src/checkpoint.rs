@@ -12,9 +12,11 @@
 //! | n | payload: bincode of (step, time, state, layout) |
 //!
 //! A file is written to `NAME.tmp`, fsynced, then renamed over `NAME`, so a reader sees either
-//! the old checkpoint or the new one, never a torn file.
+//! the old checkpoint or the new one, never a torn file. [`write`] streams the payload to the
+//! file as it is serialised (its CRC filled in after), so writing a checkpoint takes a
+//! buffer's worth of memory, not the state's two or three times over.
 
-use std::io::Write;
+use std::io::{Seek, SeekFrom, Write};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -83,6 +85,16 @@ pub struct Snapshot {
     pub layout: Layout,
 }
 
+/// A [`Snapshot`] of borrowed parts: serialises to the same bytes, without a copy of the
+/// state.
+#[derive(Serialize)]
+pub struct SnapshotRef<'a> {
+    pub step_index: u64,
+    pub time_s: f64,
+    pub state: &'a State,
+    pub layout: &'a Layout,
+}
+
 /// Hash of everything in a scene that determines results: the resolved scene with the run
 /// length and thread count (which do not change a step's outcome) cleared.
 pub fn scene_hash(scene: &Scene) -> u64 {
@@ -92,24 +104,83 @@ pub fn scene_hash(scene: &Scene) -> u64 {
     crate::digest::bytes(0x5ce7e, s.to_toml().as_bytes())
 }
 
-/// Serialises a snapshot into checkpoint bytes.
-pub fn encode(scene: &Scene, snapshot: &Snapshot) -> Vec<u8> {
+/// Serialises a snapshot into checkpoint bytes (the bytes [`write`] puts in a file).
+pub fn encode(scene: &Scene, snapshot: &SnapshotRef) -> Vec<u8> {
     frame(
         scene,
         &bincode::serialize(snapshot).expect("state serialises"),
     )
 }
 
+/// The header (magic, version, scene hash, length, CRC-32) of a payload of `len` bytes.
+fn header(scene: &Scene, len: u64, crc: u32) -> [u8; HEADER] {
+    let mut out = [0u8; HEADER];
+    out[..8].copy_from_slice(&MAGIC);
+    out[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out[12..20].copy_from_slice(&scene_hash(scene).to_le_bytes());
+    out[20..28].copy_from_slice(&len.to_le_bytes());
+    out[28..].copy_from_slice(&crc.to_le_bytes());
+    out
+}
+
 /// Puts the header (magic, version, scene hash, length, CRC-32) in front of a payload.
 pub fn frame(scene: &Scene, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER + payload.len());
-    out.extend_from_slice(&MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&scene_hash(scene).to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(&header(
+        scene,
+        payload.len() as u64,
+        crc32fast::hash(payload),
+    ));
     out.extend_from_slice(payload);
     out
+}
+
+/// A writer that keeps the CRC-32 and the count of what passes through it.
+struct Checked<W> {
+    inner: W,
+    crc: crc32fast::Hasher,
+    len: u64,
+}
+
+impl<W: Write> Write for Checked<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        self.len += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Writes `snapshot` as a checkpoint file at `path`, atomically (as [`replace_atomic`]): the
+/// header, then the payload serialised straight into the file through a buffer, then the
+/// CRC-32 written into the header. The file holds exactly the bytes of [`encode`].
+pub fn write(path: &Path, scene: &Scene, snapshot: &SnapshotRef) -> Result<(), CheckpointError> {
+    let io = |source| CheckpointError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let len = bincode::serialized_size(snapshot).expect("state serialises");
+    replace_atomic(path, |file| {
+        file.write_all(&header(scene, len, 0)).map_err(io)?;
+        let mut out = Checked {
+            inner: std::io::BufWriter::with_capacity(1 << 20, file),
+            crc: crc32fast::Hasher::new(),
+            len: 0,
+        };
+        bincode::serialize_into(&mut out, snapshot).map_err(|e| match *e {
+            bincode::ErrorKind::Io(source) => io(source),
+            e => panic!("state serialises: {e}"),
+        })?;
+        assert_eq!(out.len, len, "the payload is as long as bincode said");
+        let crc = out.crc.finalize();
+        let file = out.inner.into_inner().map_err(|e| io(e.into_error()))?;
+        file.seek(SeekFrom::Start(28)).map_err(io)?;
+        file.write_all(&crc.to_le_bytes()).map_err(io)
+    })
 }
 
 /// Verifies and decodes checkpoint bytes for `scene`. `path` is for messages only.
@@ -181,17 +252,24 @@ pub fn decode(scene: &Scene, bytes: &[u8], path: &str) -> Result<Snapshot, Check
 
 use bincode::Options;
 
-/// Writes `bytes` to `path` atomically: `path.tmp`, fsync, rename, fsync of the folder.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+/// Replaces `path` by what `fill` writes: into `path.tmp`, fsynced, renamed over `path`, then
+/// the folder fsynced. A failed write leaves `path` as it was and removes `path.tmp`.
+fn replace_atomic(
+    path: &Path,
+    fill: impl FnOnce(&mut std::fs::File) -> Result<(), CheckpointError>,
+) -> Result<(), CheckpointError> {
     let io = |source| CheckpointError::Io {
         path: path.display().to_string(),
         source,
     };
     let tmp = path.with_extension("tmp");
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
+    let written = std::fs::File::create(&tmp).map_err(io).and_then(|mut f| {
+        fill(&mut f)?;
+        f.sync_all().map_err(io)
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
     }
     std::fs::rename(&tmp, path).map_err(io)?;
     if let Some(dir) = path.parent() {

@@ -221,13 +221,17 @@ impl Simulation {
 
     /// The whole state as checkpoint bytes (see [`crate::checkpoint`]).
     pub fn checkpoint_bytes(&self) -> Vec<u8> {
-        let snap = crate::checkpoint::Snapshot {
+        crate::checkpoint::encode(&self.scene, &self.snapshot())
+    }
+
+    /// What a checkpoint of this simulation holds.
+    fn snapshot(&self) -> crate::checkpoint::SnapshotRef<'_> {
+        crate::checkpoint::SnapshotRef {
             step_index: self.step_index,
             time_s: self.time_s,
-            state: self.state.clone(),
-            layout: self.layout.clone(),
-        };
-        crate::checkpoint::encode(&self.scene, &snap)
+            state: &self.state,
+            layout: &self.layout,
+        }
     }
 
     /// Writes a checkpoint to `path` atomically. Refuses (and leaves the file on disk as it
@@ -255,7 +259,7 @@ impl Simulation {
                 self.step_index
             )));
         }
-        crate::checkpoint::write_atomic(path, &self.checkpoint_bytes())
+        crate::checkpoint::write(path, &self.scene, &self.snapshot())
     }
 
     /// The first non-finite value caught (stage, step, voxel, material, parameters to look

@@ -32,6 +32,38 @@ fn resume_is_bit_identical() {
     assert_eq!(resumed.digest(), full.digest());
 }
 
+/// A checkpoint streamed to a file holds exactly the bytes of the checkpoint made in memory,
+/// loads back to the same state, and replaces the file before it; a write that fails leaves
+/// the old file and no temporary file.
+#[test]
+fn a_streamed_checkpoint_is_the_checkpoint_in_memory() {
+    let s = scene(&[]);
+    let mut sim = Simulation::new(s.clone(), 2).unwrap();
+    for _ in 0..9 {
+        sim.step();
+    }
+    let dir = std::env::temp_dir().join(format!("dw-ckpt-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.ckpt");
+    std::fs::write(
+        &path,
+        b"an older, longer file than the checkpoint is ever going to be; ".repeat(99_999),
+    )
+    .unwrap();
+    sim.save_checkpoint(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(bytes, sim.checkpoint_bytes());
+    let resumed = Simulation::from_checkpoint(s, &bytes, "run.ckpt", 1).unwrap();
+    assert_eq!(resumed.digest(), sim.digest());
+    assert!(!path.with_extension("tmp").exists());
+
+    let missing = dir.join("no such folder").join("run.ckpt");
+    let e = sim.save_checkpoint(&missing).unwrap_err();
+    assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
+    assert!(e.to_string().contains("no such folder"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn damaged_checkpoints_are_refused() {
     let s = scene(&[]);
