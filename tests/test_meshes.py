@@ -72,6 +72,41 @@ def test_smoothing_rounds_the_staircase_of_the_pipe(grid):
     assert p90(smooth) < 0.7 * p90(raw)
 
 
+def test_core_smoothing_is_trimeshs_taubin_filter(grid):
+    """The core's Taubin smoothing (parallel, a few bytes per face) is trimesh's
+    ``filter_taubin`` with its umbrella Laplacian, to rounding, on every material's mesh."""
+    raw = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=0))
+    ours = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=10))
+    assert set(raw) == set(ours)
+    for name, m in raw.items():
+        ref = trimesh.smoothing.filter_taubin(m.copy(), lamb=0.5, nu=0.53, iterations=10)
+        assert np.array_equal(ours[name].faces, m.faces), name
+        moved = np.abs(ref.vertices - m.vertices).max()
+        assert moved > 0.05 * grid.h, f"{name}: the reference did not smooth"
+        np.testing.assert_allclose(ours[name].vertices, ref.vertices, rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_smooth_glb_has_vertex_normals_pointing_out(grid, tmp_path):
+    """The smoothed GLB carries unit vertex normals (glTF viewers draw a mesh without them
+    faceted), pointing out of the solid: along the face normals, which point outwards."""
+    import pygltflib
+
+    ms = meshes.smooth_meshes(grid)
+    path = meshes.write_glb(ms, tmp_path / "s.glb")
+    doc = pygltflib.GLTF2().load(str(path))
+    assert all(m.primitives[0].attributes.NORMAL is not None for m in doc.meshes)
+    scene = trimesh.load(path, force="scene", process=False)
+    assert {g.visual.material.name for g in scene.geometry.values()} == set(ms)
+    for g in scene.geometry.values():
+        name = g.visual.material.name
+        n = np.asarray(g.vertex_normals)
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1, atol=1e-5, err_msg=name)
+        np.testing.assert_allclose(g.vertices, ms[name].vertices, atol=1e-6, err_msg=name)
+        face_n = g.face_normals
+        along = np.einsum("ij,ij->i", n[g.faces].mean(1), face_n)
+        assert np.median(along) > 0.9, name
+
+
 def test_decimation_keeps_about_the_asked_fraction(grid):
     full = meshes.smooth_meshes(grid)["lime_plaster"]
     half = meshes.smooth_meshes(grid, meshes.MeshOptions(decimate=0.5))["lime_plaster"]

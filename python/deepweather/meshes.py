@@ -108,20 +108,37 @@ def fallen_grid(sim) -> VoxelGrid | None:
     return grid
 
 
+def _box(occ: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The cells ``lo`` (inclusive) to ``hi`` (exclusive) of the box around the true cells of
+    ``occ``, grown by one cell where the array allows; ``None`` if there are none."""
+    if not occ.any():
+        return None
+    ends = []
+    for axis in range(3):
+        hit = np.flatnonzero(occ.any(axis=tuple(a for a in range(3) if a != axis)))
+        ends.append((hit[0], hit[-1]))
+    lo = np.maximum(np.array([a for a, _ in ends]) - 1, 0)
+    hi = np.array([b for _, b in ends]) + 2
+    return lo, hi
+
+
 def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict[str, "trimesh.Trimesh"]:  # noqa: F821
-    """One smoothed surface per material present, glTF axes, m."""
+    """One smoothed surface per material present, glTF axes, m. The smoothing is the core's
+    (``_core.taubin``: trimesh's ``filter_taubin`` to rounding, in parallel and in a few bytes
+    per face)."""
     import trimesh
     from scipy import ndimage
     from skimage import measure
 
     meshes = {}
-    for code in np.unique(grid.material):
-        if code < 0 or MATERIALS[code] in SKIPPED_MATERIALS:
+    for code, name in enumerate(MATERIALS):
+        if name in SKIPPED_MATERIALS:
             continue
         occ = grid.material == code
-        at = np.argwhere(occ)
-        lo = np.maximum(at.min(0) - 1, 0)
-        hi = at.max(0) + 2
+        box = _box(occ)
+        if box is None:
+            continue
+        lo, hi = box
         sub = occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
         vol = np.pad(sub, 1).astype(np.float32)  # one empty cell all round: closed surfaces
         if min(vol.shape) < 2:
@@ -129,9 +146,10 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
         core = options.engine == "core" and options.step == 1
         if core:
             verts, faces = _core.marching_cubes(np.ascontiguousarray(vol), 0.5)
-            verts, faces = verts.astype(np.float64), faces.astype(np.int64)
+            verts = verts.astype(np.float64)
         else:
             verts, faces, _, _ = measure.marching_cubes(vol, level=0.5, step_size=options.step, allow_degenerate=False, method="lewiner")
+            faces = faces.astype(np.uint32)
         if len(faces) == 0:
             continue
         # Vertex displacement: the mean displacement of the occupied cells around each
@@ -150,16 +168,16 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
             d = np.stack([ndimage.map_coordinates(disp[..., k] * vol, coords, order=1, mode="nearest") for k in range(3)], 1)
             d /= np.maximum(w, 1e-6)[:, None]
         p = grid.centre(verts + lo - 1) + d
+        del verts, d
         p[:, 2] = -p[:, 2]  # patch → glTF axes
-        mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
-        tri = p[faces]
-        if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:
-            mesh.invert()  # the z flip mirrored it: faces pointed inwards
+        if _core.signed_volume6(p, faces) < 0:
+            faces = np.ascontiguousarray(faces[:, ::-1])  # the z flip mirrored it: faces pointed inwards
         if options.smooth_iterations:
-            trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=options.smooth_iterations)
+            p = _core.taubin(p, faces, lamb=0.5, nu=0.53, iterations=options.smooth_iterations)
+        mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
         if options.decimate is not None and options.decimate < 1.0:
             mesh = decimate(mesh, options.decimate)
-        meshes[MATERIALS[code]] = mesh
+        meshes[name] = mesh
     return meshes
 
 
@@ -174,23 +192,14 @@ def decimate(mesh, keep: float):
 
 def write_glb(meshes: dict, path: str | Path) -> Path:
     """Writes ``meshes`` (material name → Trimesh) as one GLB, one node and PBR material per
-    material, with the colours of the voxel GLB (``_core.material_looks``)."""
-    import trimesh
-    from trimesh.visual.material import PBRMaterial
-
-    from deepweather import _core
-
-    looks = {name: (rgb, metal, rough) for name, rgb, metal, rough in _core.material_looks()}
-    scene = trimesh.Scene()
-    for name, mesh in meshes.items():
-        rgb, metal, rough = looks.get(name, ([0.7, 0.7, 0.7], 0.0, 0.8))
-        m = mesh.copy()
-        m.visual = trimesh.visual.TextureVisuals(
-            material=PBRMaterial(name=name, baseColorFactor=[*rgb, 1.0], metallicFactor=metal, roughnessFactor=rough)
-        )
-        scene.add_geometry(m, node_name=name, geom_name=name)
+    material, with the colours of the voxel GLB (``_core.material_looks``) and area-weighted
+    vertex normals, so that viewers shade the surface smooth (``_core.write_mesh_glb``)."""
     path = Path(path)
-    path.write_bytes(scene.export(file_type="glb"))
+    parts = [
+        (name, np.ascontiguousarray(m.vertices, np.float64), np.ascontiguousarray(m.faces, np.uint32))
+        for name, m in meshes.items()
+    ]
+    _core.write_mesh_glb(path, parts)
     return path
 
 

@@ -59,6 +59,7 @@ pub mod rng;
 pub mod scene;
 pub mod sim;
 mod simd;
+pub mod smoothing;
 pub mod springs;
 pub mod state;
 pub mod stats;

@@ -161,53 +161,49 @@ fn faces_mesh(
 }
 
 /// Writes `meshes` as one binary glTF 2.0 file: a node and mesh per material, with a PBR
-/// material named after it.
+/// material named after it. The binary chunk is streamed to the file from the meshes
+/// through a buffer, not assembled in memory.
 pub fn write_glb(path: &std::path::Path, meshes: &[MaterialMesh]) -> Result<(), OutputError> {
-    let bytes = glb_bytes(meshes);
     let io = |source| OutputError::Io {
         path: path.display().to_string(),
         source,
     };
-    let mut f = std::fs::File::create(path).map_err(io)?;
-    f.write_all(&bytes).map_err(io)?;
+    let f = std::fs::File::create(path).map_err(io)?;
+    let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+    write_glb_to(&mut w, meshes).map_err(io)?;
+    w.into_inner().map_err(|e| io(e.into_error()))?;
     Ok(())
 }
 
-/// The GLB file of `meshes`, in memory.
+/// The GLB file of `meshes`, in memory (what [`write_glb`] writes).
 pub fn glb_bytes(meshes: &[MaterialMesh]) -> Vec<u8> {
+    let mut out = Vec::new();
+    write_glb_to(&mut out, meshes).expect("writing to memory");
+    out
+}
+
+/// Writes the GLB of `meshes` to `w`: the JSON chunk (laid out from the meshes' sizes), then
+/// each mesh's positions, normals and indices as little-endian views of the binary chunk.
+fn write_glb_to(w: &mut impl Write, meshes: &[MaterialMesh]) -> std::io::Result<()> {
     use serde_json::json;
-    let mut bin: Vec<u8> = Vec::new();
+    let mut offset = 0usize;
     let mut views = Vec::new();
     let mut accessors = Vec::new();
     let mut gl_meshes = Vec::new();
     let mut materials = Vec::new();
     let mut nodes = Vec::new();
     for (mi, m) in meshes.iter().enumerate() {
-        let mut push_view = |data: &[u8], target: u32| -> usize {
-            while !bin.len().is_multiple_of(4) {
-                bin.push(0);
-            }
-            let offset = bin.len();
-            bin.extend_from_slice(data);
-            views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": data.len(), "target": target}));
+        // Every value is 4 bytes, so every view starts 4-aligned without padding.
+        let mut push_view = |len: usize, target: u32| -> usize {
+            views.push(
+                json!({"buffer": 0, "byteOffset": offset, "byteLength": len, "target": target}),
+            );
+            offset += len;
             views.len() - 1
         };
-        let pos_bytes: Vec<u8> = m
-            .positions
-            .iter()
-            .flatten()
-            .flat_map(|f| f.to_le_bytes())
-            .collect();
-        let nrm_bytes: Vec<u8> = m
-            .normals
-            .iter()
-            .flatten()
-            .flat_map(|f| f.to_le_bytes())
-            .collect();
-        let idx_bytes: Vec<u8> = m.indices.iter().flat_map(|i| i.to_le_bytes()).collect();
-        let pv = push_view(&pos_bytes, 34962);
-        let nv = push_view(&nrm_bytes, 34962);
-        let iv = push_view(&idx_bytes, 34963);
+        let pv = push_view(12 * m.positions.len(), 34962);
+        let nv = push_view(12 * m.normals.len(), 34962);
+        let iv = push_view(4 * m.indices.len(), 34963);
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for p in &m.positions {
@@ -231,9 +227,7 @@ pub fn glb_bytes(meshes: &[MaterialMesh]) -> Vec<u8> {
         gl_meshes.push(json!({"name": m.name, "primitives": [{"attributes": {"POSITION": a, "NORMAL": a + 1}, "indices": a + 2, "material": mi}]}));
         nodes.push(json!({"name": m.name, "mesh": mi}));
     }
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
-    }
+    let bin_len = offset;
     let node_ids: Vec<usize> = (0..nodes.len()).collect();
     let mut doc = json!({
         "asset": {"version": "2.0", "generator": concat!("deepweather ", env!("CARGO_PKG_VERSION")),
@@ -246,25 +240,45 @@ pub fn glb_bytes(meshes: &[MaterialMesh]) -> Vec<u8> {
         "accessors": accessors,
         "bufferViews": views,
     });
-    if !bin.is_empty() {
-        doc["buffers"] = json!([{"byteLength": bin.len()}]);
+    if bin_len > 0 {
+        doc["buffers"] = json!([{"byteLength": bin_len}]);
     }
     let mut js = serde_json::to_vec(&doc).expect("json");
     while !js.len().is_multiple_of(4) {
         js.push(b' ');
     }
-    let total = 12 + 8 + js.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(js.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&js);
-    if !bin.is_empty() {
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(b"BIN\0");
-        out.extend_from_slice(&bin);
+    let total = 12 + 8 + js.len() + if bin_len == 0 { 0 } else { 8 + bin_len };
+    w.write_all(b"glTF")?;
+    w.write_all(&2u32.to_le_bytes())?;
+    w.write_all(&(total as u32).to_le_bytes())?;
+    w.write_all(&(js.len() as u32).to_le_bytes())?;
+    w.write_all(b"JSON")?;
+    w.write_all(&js)?;
+    if bin_len == 0 {
+        return Ok(());
     }
-    out
+    w.write_all(&(bin_len as u32).to_le_bytes())?;
+    w.write_all(b"BIN\0")?;
+    for m in meshes {
+        write_view(w, m.positions.iter().flatten().map(|f| f.to_le_bytes()))?;
+        write_view(w, m.normals.iter().flatten().map(|f| f.to_le_bytes()))?;
+        write_view(w, m.indices.iter().map(|i| i.to_le_bytes()))?;
+    }
+    Ok(())
+}
+
+/// Writes a view of 4-byte values.
+fn write_view(w: &mut impl Write, values: impl Iterator<Item = [u8; 4]>) -> std::io::Result<()> {
+    // In pieces of 16 KiB: one write call per piece, not per value.
+    let mut piece = [0u8; 1 << 14];
+    let mut n = 0;
+    for v in values {
+        piece[n..n + 4].copy_from_slice(&v);
+        n += 4;
+        if n == piece.len() {
+            w.write_all(&piece)?;
+            n = 0;
+        }
+    }
+    w.write_all(&piece[..n])
 }
