@@ -14,7 +14,10 @@ Layout of ``DIR``:
 - ``fallen/piece_NNNN.glb`` — each fallen piece where it fell from, written in the step it fell;
 - ``summary.json`` — totals and timings of the run (the stages' seconds in ``stage_s``, the
   work around the steps, i.e. the stats rows, snapshots, fallen pieces' files and
-  checkpoints, in ``outputs_s``), and each fallen piece's step, time and file.
+  checkpoints, in ``outputs_s``), the process's peak resident memory (``peak_rss_mb``: a
+  resumed run's since it resumed) beside the simulation's estimate (``memory_estimate_mb``,
+  the one checked before generating; snapshot outputs come on top), and each fallen piece's
+  step, time and file.
 - ``animation.glb``, ``animation.usdc`` — with ``simulation.animate_falls``: the run as one
   animation, wall snapshots and falling pieces (``animation.py``).
 
@@ -43,6 +46,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from deepweather import _core, __version__
+from deepweather.bench import peak_rss_mb
 from deepweather._core import CheckpointError, DeepweatherError, NumericalError, OutputError
 from deepweather.scene import Scene
 from deepweather.simulation import MATERIALS, STAGES, Simulation
@@ -376,6 +380,8 @@ def _drive(
         "median_step_ms": sorted(step_ms)[len(step_ms) // 2] if step_ms else None,
         "stage_s": sim.stage_seconds(),
         "outputs_s": around,
+        "peak_rss_mb": peak_rss_mb(),
+        "memory_estimate_mb": scene.memory_estimate_bytes() / 1e6,
         "final": final,
         "frames": frames,
         "outputs_skipped": outputs.skipped,

@@ -690,6 +690,13 @@ pub const MAX_CELLS: u64 = 4_000_000_000;
 pub const BYTES_PER_CELL: u64 = 4;
 /// Bytes of per-voxel state (struct of arrays, springs as an 18-bit mask).
 pub const BYTES_PER_VOXEL: u64 = crate::voxel::BYTES_PER_VOXEL as u64;
+/// Bytes per voxel the stages work in beyond the state and the solver's kept block copies:
+/// the water stage's walks and flights, the lists of moved voxels and broken springs, the
+/// crack points, the components' labels, the threads' buffers. Measured in the `deepweather
+/// bench` scenario (rust, cracks, falls): 46 B on large-wall, 69 B on standard-wall after 40
+/// steps and still growing slowly with the damage (test `memory.rs`); 100 B leaves room for
+/// a long run.
+pub const WORKING_BYTES_PER_VOXEL: u64 = 100;
 
 impl Scene {
     /// Parses TOML text, applies `overrides` (dotted key path, TOML value text) and validates.
@@ -797,13 +804,20 @@ impl Scene {
         table
     }
 
-    /// Estimated memory of the state, bytes: lattice cells plus voxels (all cells of the wall
-    /// are voxels) plus a margin for growth products.
+    /// Estimated memory of the simulation, bytes: the state (lattice cells, and voxels with a
+    /// margin of a tenth for growth products; every cell of the wall is a voxel), the stages'
+    /// working memory per voxel ([`WORKING_BYTES_PER_VOXEL`]) and the solver's kept block
+    /// copies at their most ([`crate::springs::kept_copies_bytes`]). Snapshot outputs come on
+    /// top (`docs/PERFORMANCE.md`, "Memory of a run").
     pub fn memory_estimate_bytes(&self) -> u64 {
         let (nx, ny, nz, m) = self.lattice_dims();
         let cells = (nx * ny * (nz + m)) as u64;
         let voxels = (nx * ny * nz) as u64;
-        cells * BYTES_PER_CELL + voxels * BYTES_PER_VOXEL * 11 / 10
+        let b = crate::blocks::BLOCK;
+        let blocks = nx.div_ceil(b) * ny.div_ceil(b) * (nz + m).div_ceil(b);
+        cells * BYTES_PER_CELL
+            + voxels * (BYTES_PER_VOXEL * 11 / 10 + WORKING_BYTES_PER_VOXEL)
+            + crate::springs::kept_copies_bytes(blocks) as u64
     }
 
     /// Checks every range and the geometry.

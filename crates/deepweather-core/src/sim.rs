@@ -121,12 +121,12 @@ impl Simulation {
         let need = scene.memory_estimate_bytes();
         if let Some(avail) = available_memory_bytes() {
             if need > avail {
-                // Memory scales as 1/h³: the smallest voxel that fits.
+                // Memory scales about as 1/h³: the smallest voxel that fits.
                 let h_min = scene.patch.h * (need as f64 / avail as f64).cbrt() * 1.01;
                 return Err(SceneError::new(
                     "patch",
                     format!(
-                        "the state needs about {:.1} GiB but only {:.1} GiB of memory is available; use patch.h ≥ {} m or a smaller patch.size",
+                        "the simulation needs about {:.1} GiB but only {:.1} GiB of memory is available; use patch.h ≥ {} m or a smaller patch.size",
                         need as f64 / (1u64 << 30) as f64,
                         avail as f64 / (1u64 << 30) as f64,
                         crate::scene::num(h_min)

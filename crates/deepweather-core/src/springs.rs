@@ -225,6 +225,12 @@ pub struct SolverState {
 /// left 7,768 of the 36,271 block sweeps of step 3 to copy their block whole (2,397 now).
 const CACHE_BYTES: usize = 192 << 20;
 
+/// Most memory the kept block copies take in a lattice of `blocks` blocks, bytes: a copy per
+/// block the solver sweeps, within [`CACHE_BYTES`].
+pub fn kept_copies_bytes(blocks: usize) -> usize {
+    (blocks * Local::KEPT_BYTES).min(CACHE_BYTES / Local::KEPT_BYTES * Local::KEPT_BYTES)
+}
+
 /// Copies of blocks ([`Local`]) kept over the sweeps of one step: the first sweep of a block
 /// in a step copies it whole ([`Kernel::fill`]); later ones re-read only the positions its
 /// neighbours or the rigid bricks may have moved ([`Kernel::refresh`]), since what else it
