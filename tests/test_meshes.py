@@ -74,7 +74,7 @@ def test_smoothing_rounds_the_staircase_of_the_pipe(grid):
 
 def test_core_smoothing_is_trimeshs_taubin_filter(grid):
     """The core's Taubin smoothing (parallel, a few bytes per face) is trimesh's
-    ``filter_taubin`` with its umbrella Laplacian, to rounding, on every material's mesh."""
+    ``filter_taubin`` with its umbrella Laplacian, bit for bit, on every material's mesh."""
     raw = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=0))
     ours = meshes.smooth_meshes(grid, meshes.MeshOptions(smooth_iterations=10))
     assert set(raw) == set(ours)
@@ -83,12 +83,13 @@ def test_core_smoothing_is_trimeshs_taubin_filter(grid):
         assert np.array_equal(ours[name].faces, m.faces), name
         moved = np.abs(ref.vertices - m.vertices).max()
         assert moved > 0.05 * grid.h, f"{name}: the reference did not smooth"
-        np.testing.assert_allclose(ours[name].vertices, ref.vertices, rtol=0, atol=1e-12, err_msg=name)
+        assert np.array_equal(ours[name].vertices, ref.vertices), name
 
 
 def test_smooth_glb_has_vertex_normals_pointing_out(grid, tmp_path):
     """The smoothed GLB carries unit vertex normals (glTF viewers draw a mesh without them
-    faceted), pointing out of the solid: along the face normals, which point outwards."""
+    faceted), each along the normals of the faces around it (which point out of the solid:
+    ``test_every_solid_material_gets_a_watertight_mesh``)."""
     import pygltflib
 
     ms = meshes.smooth_meshes(grid)

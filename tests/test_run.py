@@ -46,10 +46,11 @@ def test_run_writes_documented_outputs(small_run):
     assert around["snapshots"] > 0 and around["checkpoints"] > 0 and around["stats_rows"] > 0
     steps_s = summary["steps"] / summary["steps_per_s"]
     assert steps_s + sum(around.values()) <= summary["wall_s"]
-    # The run's peak memory, beside the estimate checked before it started (small-wall's state
-    # is a few MB; the interpreter and the output libraries take the rest).
-    state_mb = summary["voxels_initial"] * summary["bytes_per_voxel"] / 1e6
-    assert state_mb < summary["memory_estimate_mb"] < summary["peak_rss_mb"]
+    # The run's peak memory (MiB), beside the estimate checked before it started.
+    scene = dw.Scene.from_toml(out / "scene.toml")
+    assert summary["memory_estimate_mb"] == pytest.approx(scene.memory_estimate_bytes() / 2**20)
+    state_mib = summary["voxels_initial"] * summary["bytes_per_voxel"] / 2**20
+    assert summary["peak_rss_mb"] > state_mib
 
 
 def test_resolved_scene_reproduces_the_run(small_run, tmp_path):

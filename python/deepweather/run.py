@@ -16,8 +16,8 @@ Layout of ``DIR``:
   work around the steps, i.e. the stats rows, snapshots, fallen pieces' files and
   checkpoints, in ``outputs_s``), the process's peak resident memory (``peak_rss_mb``: a
   resumed run's since it resumed) beside the simulation's estimate (``memory_estimate_mb``,
-  the one checked before generating; snapshot outputs come on top), and each fallen piece's
-  step, time and file.
+  the one checked before generating; snapshot outputs come on top), both in MiB, and each
+  fallen piece's step, time and file.
 - ``animation.glb``, ``animation.usdc`` — with ``simulation.animate_falls``: the run as one
   animation, wall snapshots and falling pieces (``animation.py``).
 
@@ -381,7 +381,7 @@ def _drive(
         "stage_s": sim.stage_seconds(),
         "outputs_s": around,
         "peak_rss_mb": peak_rss_mb(),
-        "memory_estimate_mb": scene.memory_estimate_bytes() / 1e6,
+        "memory_estimate_mb": scene.memory_estimate_bytes() / 2**20,  # MiB, as peak_rss_mb
         "final": final,
         "frames": frames,
         "outputs_skipped": outputs.skipped,

@@ -156,30 +156,30 @@ impl<W: Write> Write for Checked<W> {
 }
 
 /// Writes `snapshot` as a checkpoint file at `path`, atomically (as [`replace_atomic`]): the
-/// header, then the payload serialised straight into the file through a buffer, then the
-/// CRC-32 written into the header. The file holds exactly the bytes of [`encode`].
+/// header, then the payload serialised straight into the file through a buffer (hashed a
+/// buffer at a time on its way out), then its length and CRC-32 written into the header. The
+/// file holds exactly the bytes of [`encode`].
 pub fn write(path: &Path, scene: &Scene, snapshot: &SnapshotRef) -> Result<(), CheckpointError> {
     let io = |source| CheckpointError::Io {
         path: path.display().to_string(),
         source,
     };
-    let len = bincode::serialized_size(snapshot).expect("state serialises");
     replace_atomic(path, |file| {
-        file.write_all(&header(scene, len, 0)).map_err(io)?;
-        let mut out = Checked {
-            inner: std::io::BufWriter::with_capacity(1 << 20, file),
+        file.write_all(&header(scene, 0, 0)).map_err(io)?;
+        let checked = Checked {
+            inner: &mut *file,
             crc: crc32fast::Hasher::new(),
             len: 0,
         };
+        let mut out = std::io::BufWriter::with_capacity(1 << 20, checked);
         bincode::serialize_into(&mut out, snapshot).map_err(|e| match *e {
             bincode::ErrorKind::Io(source) => io(source),
             e => panic!("state serialises: {e}"),
         })?;
-        assert_eq!(out.len, len, "the payload is as long as bincode said");
-        let crc = out.crc.finalize();
-        let file = out.inner.into_inner().map_err(|e| io(e.into_error()))?;
-        file.seek(SeekFrom::Start(28)).map_err(io)?;
-        file.write_all(&crc.to_le_bytes()).map_err(io)
+        let checked = out.into_inner().map_err(|e| io(e.into_error()))?;
+        let (len, crc) = (checked.len, checked.crc.finalize());
+        file.seek(SeekFrom::Start(20)).map_err(io)?;
+        file.write_all(&header(scene, len, crc)[20..]).map_err(io)
     })
 }
 
@@ -252,8 +252,9 @@ pub fn decode(scene: &Scene, bytes: &[u8], path: &str) -> Result<Snapshot, Check
 
 use bincode::Options;
 
-/// Replaces `path` by what `fill` writes: into `path.tmp`, fsynced, renamed over `path`, then
-/// the folder fsynced. A failed write leaves `path` as it was and removes `path.tmp`.
+/// Replaces `path` by what `fill` writes: into `NAME.tmp` beside it, fsynced, renamed over
+/// `path`, then the folder fsynced. A failed write leaves `path` as it was and removes the
+/// temporary file.
 fn replace_atomic(
     path: &Path,
     fill: impl FnOnce(&mut std::fs::File) -> Result<(), CheckpointError>,
@@ -262,7 +263,9 @@ fn replace_atomic(
         path: path.display().to_string(),
         source,
     };
-    let tmp = path.with_extension("tmp");
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
     let written = std::fs::File::create(&tmp).map_err(io).and_then(|mut f| {
         fill(&mut f)?;
         f.sync_all().map_err(io)
@@ -290,4 +293,35 @@ pub fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
         path: path.display().to_string(),
         source,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A write that fails part way leaves the file it was to replace as it was and no
+    /// temporary file; one that succeeds replaces it whole.
+    #[test]
+    fn a_failed_write_keeps_the_old_file() {
+        let dir = std::env::temp_dir().join(format!("dw-replace-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.ckpt");
+        let tmp = dir.join("run.ckpt.tmp");
+        std::fs::write(&path, b"old").unwrap();
+        let e = replace_atomic(&path, |f| {
+            f.write_all(b"half of the new").unwrap();
+            assert!(tmp.exists());
+            Err(CheckpointError::Magic {
+                path: "stopped".into(),
+            })
+        })
+        .unwrap_err();
+        assert!(matches!(e, CheckpointError::Magic { .. }));
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert!(!tmp.exists());
+        replace_atomic(&path, |f| f.write_all(b"new").map_err(|_| unreachable!())).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+        assert!(!tmp.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

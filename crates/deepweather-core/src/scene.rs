@@ -820,6 +820,23 @@ impl Scene {
             + crate::springs::kept_copies_bytes(blocks) as u64
     }
 
+    /// About the smallest voxel size `patch.h` (m) at which [`Scene::memory_estimate_bytes`]
+    /// fits in `bytes`: memory goes about as 1/h³, but the kept copies' part is capped, so the
+    /// guess from the cube root is grown by 2 % steps until it fits (within 2 % of the
+    /// smallest). `None` if no voxel up to half a metre fits.
+    pub fn smallest_h_within(&self, bytes: u64) -> Option<f64> {
+        let need = self.memory_estimate_bytes();
+        let mut s = self.clone();
+        s.patch.h = self.patch.h * (need as f64 / bytes.max(1) as f64).cbrt().max(1.0);
+        while s.memory_estimate_bytes() > bytes {
+            s.patch.h *= 1.02;
+            if s.patch.h > 0.5 {
+                return None;
+            }
+        }
+        Some(s.patch.h)
+    }
+
     /// Checks every range and the geometry.
     pub fn validate(&self) -> Result<(), SceneError> {
         let p = &self.patch;

@@ -121,15 +121,20 @@ impl Simulation {
         let need = scene.memory_estimate_bytes();
         if let Some(avail) = available_memory_bytes() {
             if need > avail {
-                // Memory scales about as 1/h³: the smallest voxel that fits.
-                let h_min = scene.patch.h * (need as f64 / avail as f64).cbrt() * 1.01;
+                let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+                let fix = match scene.smallest_h_within(avail) {
+                    Some(h) => format!(
+                        "use patch.h ≥ {} m or a smaller patch.size",
+                        crate::scene::num(h)
+                    ),
+                    None => "use a smaller patch.size".to_string(),
+                };
                 return Err(SceneError::new(
                     "patch",
                     format!(
-                        "the simulation needs about {:.1} GiB but only {:.1} GiB of memory is available; use patch.h ≥ {} m or a smaller patch.size",
-                        need as f64 / (1u64 << 30) as f64,
-                        avail as f64 / (1u64 << 30) as f64,
-                        crate::scene::num(h_min)
+                        "the simulation needs about {:.1} GiB but only {:.1} GiB of memory is available; {fix}",
+                        gib(need),
+                        gib(avail),
                     ),
                 ));
             }

@@ -6,27 +6,31 @@
 //! The operator is trimesh's `smoothing.filter_taubin` with its default umbrella Laplacian
 //! (`laplacian_calculation(equal_weight=True)`): the mean, over the faces around vertex `a`,
 //! of the vertex that follows `a` in the face; on a closed, consistently oriented mesh those
-//! are `a`'s neighbours, each once. The sums run in face order, as trimesh's sparse product
-//! does, so the results agree with trimesh's to rounding (the tests compare them). Each step
-//! updates every vertex from the last step's positions, in parallel, so the result does not
-//! depend on the thread count. The neighbour table takes 4 bytes per face corner, against
-//! the ~100 bytes per face of trimesh's edge list and sparse matrix.
+//! are `a`'s neighbours, each once. Each mean is summed in the order of the neighbours'
+//! indices, as trimesh's sparse product does, so on such meshes the results are trimesh's bit
+//! for bit (the tests compare them). Two differences, off such meshes: a vertex in no face
+//! stays where it is (trimesh's pulls it towards the origin), and a neighbour that follows
+//! `a` in two faces (an edge shared by four faces) counts twice, so that the weights still sum
+//! to one (trimesh's count it once in the sum and twice in the divisor). Each step updates
+//! every vertex from the last step's positions, in parallel, so the result does not depend on
+//! the thread count. The neighbour table takes 4 bytes per face corner, against the ~100
+//! bytes per face of trimesh's edge list and sparse matrix.
 
 use rayon::prelude::*;
 
 /// Vertices a parallel task smooths or sums at a time.
 const CHUNK: usize = 4096;
 
-/// For each vertex, the vertex following it in each face around it, in face order (the rows
-/// of the umbrella Laplacian, compressed).
-struct Neighbours {
-    /// `next[start[a]..start[a + 1]]` are vertex `a`'s.
+/// A value per face corner, grouped by the corner's vertex: `values[start[a]..start[a + 1]]`
+/// are those of vertex `a`'s corners, in face order.
+struct Corners {
     start: Vec<u32>,
-    next: Vec<u32>,
+    values: Vec<u32>,
 }
 
-impl Neighbours {
-    fn of(vertices: usize, faces: &[[u32; 3]]) -> Neighbours {
+impl Corners {
+    /// `value(face index, corner 0..3)` for every corner of `faces`.
+    fn of(vertices: usize, faces: &[[u32; 3]], value: impl Fn(usize, usize) -> u32) -> Corners {
         let mut start = vec![0u32; vertices + 1];
         for f in faces {
             for &a in f {
@@ -37,20 +41,44 @@ impl Neighbours {
             start[a + 1] += start[a];
         }
         let mut fill = start.clone();
-        let mut next = vec![0u32; 3 * faces.len()];
-        for f in faces {
-            for j in 0..3 {
-                let a = f[j] as usize;
-                next[fill[a] as usize] = f[(j + 1) % 3];
-                fill[a] += 1;
+        let mut values = vec![0u32; 3 * faces.len()];
+        for (fi, f) in faces.iter().enumerate() {
+            for (j, &a) in f.iter().enumerate() {
+                values[fill[a as usize] as usize] = value(fi, j);
+                fill[a as usize] += 1;
             }
         }
-        Neighbours { start, next }
+        Corners { start, values }
     }
+
+    fn of_vertex(&self, a: usize) -> &[u32] {
+        &self.values[self.start[a] as usize..self.start[a + 1] as usize]
+    }
+}
+
+/// For each vertex, the vertices following it in its faces, in increasing order (the rows of
+/// the umbrella Laplacian, compressed and sorted as trimesh's sparse matrix has them).
+fn neighbours(vertices: usize, faces: &[[u32; 3]]) -> Corners {
+    let mut nb = Corners::of(vertices, faces, |fi, j| faces[fi][(j + 1) % 3]);
+    let Corners { start, values } = &mut nb;
+    let mut rest = values.as_mut_slice();
+    for a in 0..vertices {
+        let (row, tail) = rest.split_at_mut((start[a + 1] - start[a]) as usize);
+        row.sort_unstable();
+        rest = tail;
+    }
+    nb
 }
 
 /// Checks that every face names three vertices of `vertices`.
 fn check_faces(vertices: usize, faces: &[[u32; 3]]) -> Result<(), String> {
+    if 3 * faces.len() > u32::MAX as usize {
+        return Err(format!(
+            "{} faces: at most {} (their corners are counted in 32 bits)",
+            faces.len(),
+            u32::MAX / 3
+        ));
+    }
     match faces.iter().flatten().find(|&&i| i as usize >= vertices) {
         Some(i) => Err(format!(
             "a face names vertex {i}, the mesh has {vertices} vertices (0..{vertices})"
@@ -73,11 +101,11 @@ pub fn taubin(
     if iterations == 0 || vertices.is_empty() {
         return Ok(());
     }
-    let nb = Neighbours::of(vertices.len(), faces);
+    let nb = neighbours(vertices.len(), faces);
     // 1/deg as trimesh's operator holds it (each row of ones divided by its sum).
     let weight: Vec<f64> = (0..vertices.len())
         .map(|a| {
-            let deg = nb.start[a + 1] - nb.start[a];
+            let deg = nb.of_vertex(a).len();
             if deg == 0 {
                 0.0
             } else {
@@ -98,14 +126,14 @@ pub fn taubin(
             .for_each(|(ci, out)| {
                 for (i, x) in out.iter_mut().enumerate() {
                     let a = ci * CHUNK + i;
-                    let (s, e) = (nb.start[a] as usize, nb.start[a + 1] as usize);
-                    if s == e {
+                    let row = nb.of_vertex(a);
+                    if row.is_empty() {
                         *x = from[a];
                         continue;
                     }
                     let w = weight[a];
                     let mut sum = [0.0f64; 3];
-                    for &b in &nb.next[s..e] {
+                    for &b in row {
                         let y = from[b as usize];
                         for k in 0..3 {
                             sum[k] += w * y[k];
@@ -170,20 +198,12 @@ pub fn vertex_normals(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Result<Vec<[
     };
     let normals: Vec<[f64; 3]> = faces.par_iter().map(face_normal).collect();
     // The faces around each vertex, in face order, so each sum runs in a fixed order.
-    let nb = Neighbours::of(vertices.len(), faces);
-    let mut face_of = vec![0u32; 3 * faces.len()];
-    let mut fill = nb.start.clone();
-    for (fi, f) in faces.iter().enumerate() {
-        for &a in f {
-            face_of[fill[a as usize] as usize] = fi as u32;
-            fill[a as usize] += 1;
-        }
-    }
+    let around = Corners::of(vertices.len(), faces, |fi, _| fi as u32);
     Ok((0..vertices.len())
         .into_par_iter()
         .map(|a| {
             let mut n = [0.0f64; 3];
-            for &fi in &face_of[nb.start[a] as usize..nb.start[a + 1] as usize] {
+            for &fi in around.of_vertex(a) {
                 let m = normals[fi as usize];
                 for k in 0..3 {
                     n[k] += m[k];

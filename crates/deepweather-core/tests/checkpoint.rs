@@ -55,7 +55,7 @@ fn a_streamed_checkpoint_is_the_checkpoint_in_memory() {
     assert_eq!(bytes, sim.checkpoint_bytes());
     let resumed = Simulation::from_checkpoint(s, &bytes, "run.ckpt", 1).unwrap();
     assert_eq!(resumed.digest(), sim.digest());
-    assert!(!path.with_extension("tmp").exists());
+    assert!(!dir.join("run.ckpt.tmp").exists());
 
     let missing = dir.join("no such folder").join("run.ckpt");
     let e = sim.save_checkpoint(&missing).unwrap_err();

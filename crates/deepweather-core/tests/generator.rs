@@ -164,3 +164,31 @@ fn every_preset_generates() {
         assert!(sim.state.voxels.len() > 100, "{name}");
     }
 }
+
+/// The voxel size the memory refusal suggests fits the memory it was given, and is within a
+/// few per cent of the smallest that does, although the kept copies' part of the estimate
+/// does not grow as 1/h³; where nothing fits there is no suggestion.
+#[test]
+fn the_suggested_voxel_size_fits_the_memory() {
+    let s = scene("large-wall", &[]);
+    let need = s.memory_estimate_bytes();
+    for fraction in [0.9, 0.5, 0.2] {
+        let avail = (need as f64 * fraction) as u64;
+        let h = s.smallest_h_within(avail).unwrap();
+        let at = |h: f64| {
+            let mut t = s.clone();
+            t.patch.h = h;
+            t.memory_estimate_bytes()
+        };
+        assert!(
+            at(h) <= avail,
+            "{fraction}: h {h} needs {} > {avail}",
+            at(h)
+        );
+        assert!(
+            at(h / 1.03) > avail,
+            "{fraction}: h {h} is not near the smallest"
+        );
+    }
+    assert_eq!(s.smallest_h_within(1000), None);
+}

@@ -1,6 +1,8 @@
 //! Mesh tools of the smoothed snapshot meshes (`meshes.py`): Taubin smoothing, the signed
 //! volume, and a GLB writer with smooth vertex normals (core `smoothing.rs`, `mesh.rs`).
 
+use std::borrow::Cow;
+
 use deepweather_core::mesh::{write_glb, MaterialMesh};
 use deepweather_core::smoothing;
 use deepweather_core::MaterialId;
@@ -8,22 +10,36 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArray
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-/// Rows of an (N, 3) C-contiguous array, or a ValueError naming `what`.
-fn rows<'a, T: numpy::Element>(
+/// Rows of an (N, 3) array, or a ValueError naming `what`: the array's own memory where it is
+/// C-contiguous and aligned (what `meshes.py` passes), else a copy.
+fn rows<'a, T: numpy::Element + Copy>(
     a: &'a PyReadonlyArray2<'_, T>,
     what: &str,
-) -> PyResult<&'a [[T; 3]]> {
+) -> PyResult<Cow<'a, [[T; 3]]>> {
     if a.shape()[1] != 3 {
         return Err(PyValueError::new_err(format!(
             "{what} must have shape (N, 3), not {:?}",
             a.shape()
         )));
     }
-    let flat = a
-        .as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))?;
-    // SAFETY: [T; 3] has the layout of three consecutive T, and the length is a multiple of 3.
-    Ok(unsafe { std::slice::from_raw_parts(flat.as_ptr().cast::<[T; 3]>(), flat.len() / 3) })
+    if a.is_c_contiguous() {
+        if let Ok(flat) = a.as_slice() {
+            if flat.as_ptr().align_offset(std::mem::align_of::<[T; 3]>()) == 0 {
+                // SAFETY: [T; 3] has the layout of three consecutive T (and T's alignment,
+                // checked above), and a C-contiguous (N, 3) array is N such triples in a row.
+                return Ok(Cow::Borrowed(unsafe {
+                    std::slice::from_raw_parts(flat.as_ptr().cast::<[T; 3]>(), flat.len() / 3)
+                }));
+            }
+        }
+    }
+    let view = a.as_array();
+    Ok(Cow::Owned(
+        view.rows()
+            .into_iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .collect(),
+    ))
 }
 
 /// `vertices` (N, 3) float64 after `iterations` Taubin steps over the triangles `faces`
@@ -41,7 +57,7 @@ pub fn taubin<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let mut v = rows(&vertices, "vertices")?.to_vec();
     let f = rows(&faces, "faces")?;
-    py.allow_threads(|| smoothing::taubin(&mut v, f, lamb, nu, iterations))
+    py.allow_threads(|| smoothing::taubin(&mut v, &f, lamb, nu, iterations))
         .map_err(PyValueError::new_err)?;
     let n = v.len();
     PyArray1::from_vec(py, v.into_iter().flatten().collect()).reshape([n, 3])
@@ -57,13 +73,13 @@ pub fn signed_volume6(
 ) -> PyResult<f64> {
     let v = rows(&vertices, "vertices")?;
     let f = rows(&faces, "faces")?;
-    py.allow_threads(|| smoothing::signed_volume6(v, f))
+    py.allow_threads(|| smoothing::signed_volume6(&v, &f))
         .map_err(PyValueError::new_err)
 }
 
 /// Writes triangle meshes `[(material name, vertices (N, 3) float64, faces (M, 3) uint32)]`
-/// as one GLB (glTF axes as given): a node, mesh and PBR material per entry, in the
-/// material's colours, with area-weighted vertex normals for smooth shading.
+/// as one GLB (glTF axes as given): a node, mesh and PBR material per entry with faces, in
+/// the material's colours, with area-weighted vertex normals for smooth shading.
 #[pyfunction]
 #[allow(clippy::type_complexity)]
 pub fn write_mesh_glb(
@@ -73,6 +89,9 @@ pub fn write_mesh_glb(
 ) -> PyResult<()> {
     let mut parts = Vec::with_capacity(meshes.len());
     for (name, vertices, faces) in &meshes {
+        if faces.len() == 0 {
+            continue; // glTF has no empty meshes (an accessor needs a count ≥ 1)
+        }
         parts.push((
             name.clone(),
             rows(vertices, &format!("{name}: vertices"))?,
