@@ -123,13 +123,18 @@ def _box(occ: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict[str, "trimesh.Trimesh"]:  # noqa: F821
-    """One smoothed surface per material present, glTF axes, m. The smoothing is the core's
-    (``_core.taubin``: trimesh's ``filter_taubin`` to rounding, in parallel and in a few bytes
-    per face)."""
+    """One smoothed surface per material present, glTF axes, m, as trimesh meshes (the
+    surfaces of :func:`smooth_surfaces`)."""
     import trimesh
-    from scipy import ndimage
-    from skimage import measure
 
+    return {name: trimesh.Trimesh(vertices=v, faces=f, process=False) for name, (v, f) in smooth_surfaces(grid, options).items()}
+
+
+def smooth_surfaces(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """One smoothed surface per material present: vertices (N, 3) float64 in glTF axes, m, and
+    faces (M, 3) uint32, wound outwards. The smoothing is the core's (``_core.taubin``:
+    trimesh's ``filter_taubin`` bit for bit, in parallel and in a few bytes per face), so
+    without decimation or scikit-image's engine no trimesh, scipy or scikit-image is needed."""
     meshes = {}
     for code, name in enumerate(MATERIALS):
         if name in SKIPPED_MATERIALS:
@@ -148,6 +153,8 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
             verts, faces = _core.marching_cubes(np.ascontiguousarray(vol), 0.5)
             verts = verts.astype(np.float64)
         else:
+            from skimage import measure
+
             verts, faces, _, _ = measure.marching_cubes(vol, level=0.5, step_size=options.step, allow_degenerate=False, method="lewiner")
             faces = faces.astype(np.uint32)
         if len(faces) == 0:
@@ -162,6 +169,8 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
             cell = np.where((vol[tuple(below.T)] > 0)[:, None], below, above) + lo - 1
             d = grid.displacement[tuple(cell.T)]
         else:
+            from scipy import ndimage
+
             disp = np.pad(grid.displacement[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], ((1, 1), (1, 1), (1, 1), (0, 0)))
             coords = verts.T
             w = ndimage.map_coordinates(vol, coords, order=1, mode="nearest")
@@ -174,10 +183,12 @@ def smooth_meshes(grid: VoxelGrid, options: MeshOptions = MeshOptions()) -> dict
             faces = np.ascontiguousarray(faces[:, ::-1])  # the z flip mirrored it: faces pointed inwards
         if options.smooth_iterations:
             p = _core.taubin(p, faces, lamb=0.5, nu=0.53, iterations=options.smooth_iterations)
-        mesh = trimesh.Trimesh(vertices=p, faces=faces, process=False)
         if options.decimate is not None and options.decimate < 1.0:
-            mesh = decimate(mesh, options.decimate)
-        meshes[name] = mesh
+            import trimesh
+
+            mesh = decimate(trimesh.Trimesh(vertices=p, faces=faces, process=False), options.decimate)
+            p, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.uint32)
+        meshes[name] = (p, faces)
     return meshes
 
 
@@ -191,14 +202,15 @@ def decimate(mesh, keep: float):
 
 
 def write_glb(meshes: dict, path: str | Path) -> Path:
-    """Writes ``meshes`` (material name → Trimesh) as one GLB, one node and PBR material per
-    material, with the colours of the voxel GLB (``_core.material_looks``) and area-weighted
-    vertex normals, so that viewers shade the surface smooth (``_core.write_mesh_glb``)."""
+    """Writes ``meshes`` (material name → Trimesh, or (vertices, faces) as
+    :func:`smooth_surfaces` gives) as one GLB, one node and PBR material per material, with
+    the colours of the voxel GLB (``_core.material_looks``) and area-weighted vertex normals,
+    so that viewers shade the surface smooth (``_core.write_mesh_glb``)."""
     path = Path(path)
-    parts = [
-        (name, np.ascontiguousarray(m.vertices, np.float64), np.ascontiguousarray(m.faces, np.uint32))
-        for name, m in meshes.items()
-    ]
+    parts = []
+    for name, m in meshes.items():
+        v, f = m if isinstance(m, tuple) else (m.vertices, m.faces)
+        parts.append((name, np.ascontiguousarray(v, np.float64), np.ascontiguousarray(f, np.uint32)))
     _core.write_mesh_glb(path, parts)
     return path
 
@@ -206,7 +218,7 @@ def write_glb(meshes: dict, path: str | Path) -> Path:
 def export_smooth_glb(sim, path: str | Path, options: MeshOptions = MeshOptions(), grid: VoxelGrid | None = None) -> Path:
     """The smoothed mesh of ``sim``'s current state (``grid``: its :func:`voxel_grid`, if
     already made) as a GLB file."""
-    return write_glb(smooth_meshes(grid if grid is not None else voxel_grid(sim), options), path)
+    return write_glb(smooth_surfaces(grid if grid is not None else voxel_grid(sim), options), path)
 
 
 def export_fallen_glb(sim, path: str | Path, options: MeshOptions = MeshOptions()) -> Path | None:
@@ -215,15 +227,13 @@ def export_fallen_glb(sim, path: str | Path, options: MeshOptions = MeshOptions(
     grid = fallen_grid(sim)
     if grid is None:
         return None
-    return write_glb(smooth_meshes(grid, options), path)
+    return write_glb(smooth_surfaces(grid, options), path)
 
 
 def missing_dependencies() -> list[str]:
-    """The packages of the ``outputs`` extra that smoothed meshes need and are missing."""
-    missing = []
-    for mod, pkg in (("trimesh", "trimesh"), ("skimage", "scikit-image"), ("scipy", "scipy")):
-        try:
-            __import__(mod)
-        except ImportError:
-            missing.append(pkg)
-    return missing
+    """The packages of the ``outputs`` extra that smoothed meshes need and are missing (found
+    without importing them: trimesh alone takes most of a second)."""
+    import importlib.util
+
+    pairs = (("trimesh", "trimesh"), ("skimage", "scikit-image"), ("scipy", "scipy"))
+    return [pkg for mod, pkg in pairs if importlib.util.find_spec(mod) is None]
