@@ -16,7 +16,7 @@
 //! file as it is serialised (its CRC filled in after), so writing a checkpoint takes a
 //! buffer's worth of memory, not the state's two or three times over.
 
-use std::io::{Seek, SeekFrom, Write};
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -185,14 +185,61 @@ pub fn write(path: &Path, scene: &Scene, snapshot: &SnapshotRef) -> Result<(), C
 
 /// Verifies and decodes checkpoint bytes for `scene`. `path` is for messages only.
 pub fn decode(scene: &Scene, bytes: &[u8], path: &str) -> Result<Snapshot, CheckpointError> {
+    read_from(scene, bytes, bytes.len() as u64, path)
+}
+
+/// Reads, verifies and decodes the checkpoint file at `path` for `scene`. The payload is
+/// decoded as it is read, through a buffer (hashed a buffer at a time), so loading takes the
+/// state's memory, not the file's besides.
+pub fn read_file(scene: &Scene, path: &Path) -> Result<Snapshot, CheckpointError> {
+    let io = |source| CheckpointError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let size = file.metadata().map_err(io)?.len();
+    read_from(scene, file, size, &path.display().to_string())
+}
+
+/// A reader that keeps the CRC-32 of what passes through it.
+struct Hashed<R> {
+    inner: R,
+    crc: crc32fast::Hasher,
+}
+
+impl<R: Read> Read for Hashed<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.crc.update(&buf[..n]);
+        Ok(n)
+    }
+}
+
+/// Verifies and decodes a checkpoint of `size` bytes read from `input`: the header (magic,
+/// version, scene, length against `size`), then the payload, decoded as it streams in and
+/// checked against its CRC-32 once all of it is read. A payload whose CRC does not match is
+/// refused as corrupted (`Checksum`) whether or not it decoded.
+fn read_from(
+    scene: &Scene,
+    mut input: impl Read,
+    size: u64,
+    path: &str,
+) -> Result<Snapshot, CheckpointError> {
     let path = path.to_string();
-    if bytes.len() < 8 || bytes[..8] != MAGIC {
+    let io = |source| CheckpointError::Io {
+        path: path.clone(),
+        source,
+    };
+    let mut bytes = [0u8; HEADER];
+    let got = (size as usize).min(HEADER);
+    input.read_exact(&mut bytes[..got]).map_err(io)?;
+    if got < 8 || bytes[..8] != MAGIC {
         return Err(CheckpointError::Magic { path });
     }
-    if bytes.len() < HEADER {
+    if got < HEADER {
         return Err(CheckpointError::Truncated {
             path,
-            found: bytes.len(),
+            found: got,
             expected: HEADER,
         });
     }
@@ -217,15 +264,29 @@ pub fn decode(scene: &Scene, bytes: &[u8], path: &str) -> Result<Snapshot, Check
     }
     let len = u64_at(20);
     let expected_len = (HEADER as u64).saturating_add(len);
-    if (bytes.len() as u64) != expected_len {
+    if size != expected_len {
         return Err(CheckpointError::Truncated {
             path,
-            found: bytes.len(),
+            found: size.min(usize::MAX as u64) as usize,
             expected: expected_len.min(usize::MAX as u64) as usize,
         });
     }
-    let payload = &bytes[HEADER..];
-    let crc = crc32fast::hash(payload);
+    let mut payload = std::io::BufReader::with_capacity(
+        1 << 20,
+        Hashed {
+            inner: input.take(len),
+            crc: crc32fast::Hasher::new(),
+        },
+    );
+    let decoded: Result<Snapshot, _> = bincode::DefaultOptions::new()
+        .with_fixint_encoding()
+        .allow_trailing_bytes()
+        .with_limit(len)
+        .deserialize_from(&mut payload);
+    // The rest of the payload (what the decoder left, all of it if it stopped early), so that
+    // the CRC covers every byte.
+    std::io::copy(&mut payload, &mut std::io::sink()).map_err(io)?;
+    let crc = payload.into_inner().crc.finalize();
     let expected_crc = u32_at(28);
     if crc != expected_crc {
         return Err(CheckpointError::Checksum {
@@ -234,15 +295,10 @@ pub fn decode(scene: &Scene, bytes: &[u8], path: &str) -> Result<Snapshot, Check
             expected: expected_crc,
         });
     }
-    let snapshot: Snapshot = bincode::DefaultOptions::new()
-        .with_fixint_encoding()
-        .allow_trailing_bytes()
-        .with_limit(payload.len() as u64)
-        .deserialize(payload)
-        .map_err(|e| CheckpointError::Decode {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+    let snapshot = decoded.map_err(|e| CheckpointError::Decode {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
     snapshot
         .state
         .check_consistent()

@@ -191,6 +191,26 @@ impl Simulation {
         threads: usize,
     ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
         let snap = crate::checkpoint::decode(&scene, bytes, path)?;
+        Self::from_snapshot(scene, snap, path, threads)
+    }
+
+    /// Continues a run from the checkpoint file at `path` for the same scene, decoding it as
+    /// it is read ([`crate::checkpoint::read_file`]: the state's memory, not the file's too).
+    pub fn from_checkpoint_file(
+        scene: Scene,
+        path: &std::path::Path,
+        threads: usize,
+    ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
+        let snap = crate::checkpoint::read_file(&scene, path)?;
+        Self::from_snapshot(scene, snap, &path.display().to_string(), threads)
+    }
+
+    fn from_snapshot(
+        scene: Scene,
+        snap: crate::checkpoint::Snapshot,
+        path: &str,
+        threads: usize,
+    ) -> Result<Simulation, crate::checkpoint::CheckpointError> {
         let threads = if threads > 0 {
             threads
         } else {

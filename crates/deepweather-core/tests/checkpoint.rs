@@ -53,9 +53,38 @@ fn a_streamed_checkpoint_is_the_checkpoint_in_memory() {
     sim.save_checkpoint(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     assert_eq!(bytes, sim.checkpoint_bytes());
-    let resumed = Simulation::from_checkpoint(s, &bytes, "run.ckpt", 1).unwrap();
+    let resumed = Simulation::from_checkpoint(s.clone(), &bytes, "run.ckpt", 1).unwrap();
     assert_eq!(resumed.digest(), sim.digest());
     assert!(!dir.join("run.ckpt.tmp").exists());
+    // Read back from the file as it streams in: the same state, and damage refused as from
+    // bytes in memory.
+    let streamed = Simulation::from_checkpoint_file(s.clone(), &path, 2).unwrap();
+    assert_eq!(streamed.digest(), sim.digest());
+    let damaged = dir.join("damaged.ckpt");
+    let from_file = |b: &[u8]| {
+        std::fs::write(&damaged, b).unwrap();
+        Simulation::from_checkpoint_file(s.clone(), &damaged, 1)
+            .err()
+            .expect("refused")
+    };
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 3] ^= 0x40;
+    assert!(matches!(
+        from_file(&flipped),
+        CheckpointError::Checksum { .. }
+    ));
+    assert!(matches!(
+        from_file(&bytes[..bytes.len() - 7]),
+        CheckpointError::Truncated { .. }
+    ));
+    assert!(matches!(
+        from_file(&bytes[..3]),
+        CheckpointError::Magic { .. }
+    ));
+    let e = Simulation::from_checkpoint_file(s, &dir.join("none.ckpt"), 1)
+        .err()
+        .unwrap();
+    assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
 
     let missing = dir.join("no such folder").join("run.ckpt");
     let e = sim.save_checkpoint(&missing).unwrap_err();

@@ -60,10 +60,7 @@ impl PySimulation {
     ) -> PyResult<Self> {
         let s = scene.inner.clone();
         let inner = py
-            .allow_threads(|| {
-                let bytes = deepweather_core::checkpoint::read(&path)?;
-                Simulation::from_checkpoint(s, &bytes, &path.display().to_string(), threads)
-            })
+            .allow_threads(|| Simulation::from_checkpoint_file(s, &path, threads))
             .map_err(checkpoint_err)?;
         Ok(PySimulation {
             inner,
