@@ -272,7 +272,7 @@ fn read_from(
         });
     }
     let mut payload = std::io::BufReader::with_capacity(
-        1 << 20,
+        (len as usize).clamp(1, 1 << 20),
         Hashed {
             inner: input.take(len),
             crc: crc32fast::Hasher::new(),
