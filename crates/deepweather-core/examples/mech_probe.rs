@@ -100,8 +100,7 @@ fn main() {
             let text = std::fs::read_to_string(dir.join("scene.toml")).unwrap();
             let scene = Scene::from_toml_str(&text, &o).unwrap();
             let path = dir.join("checkpoint.ckpt");
-            let bytes = deepweather_core::checkpoint::read(&path).unwrap();
-            Simulation::from_checkpoint(scene, &bytes, &path.display().to_string(), 0).unwrap()
+            Simulation::from_checkpoint_file(scene, &path, 0).unwrap()
         }
         None => {
             let scene = Scene::from_toml_str(preset(&name).unwrap(), &o).unwrap();

@@ -47,8 +47,7 @@ fn main() {
             let text = std::fs::read_to_string(dir.join("scene.toml")).unwrap();
             let scene = Scene::from_toml_str(&text, &[]).unwrap();
             let path = dir.join("checkpoint.ckpt");
-            let bytes = deepweather_core::checkpoint::read(&path).unwrap();
-            Simulation::from_checkpoint(scene, &bytes, &path.display().to_string(), 0).unwrap()
+            Simulation::from_checkpoint_file(scene, &path, 0).unwrap()
         }
         None => Simulation::new(
             Scene::from_toml_str(preset(&name).unwrap(), &[]).unwrap(),

@@ -135,23 +135,45 @@ pub fn frame(scene: &Scene, payload: &[u8]) -> Vec<u8> {
     out
 }
 
-/// A writer that keeps the CRC-32 and the count of what passes through it.
-struct Checked<W> {
-    inner: W,
+/// A reader or writer that keeps the CRC-32 and the count of the bytes passing through it.
+struct Hashed<T> {
+    inner: T,
     crc: crc32fast::Hasher,
     len: u64,
 }
 
-impl<W: Write> Write for Checked<W> {
+impl<T> Hashed<T> {
+    fn new(inner: T) -> Hashed<T> {
+        Hashed {
+            inner,
+            crc: crc32fast::Hasher::new(),
+            len: 0,
+        }
+    }
+
+    fn pass(&mut self, bytes: &[u8]) {
+        self.crc.update(bytes);
+        self.len += bytes.len() as u64;
+    }
+}
+
+impl<W: Write> Write for Hashed<W> {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
         let n = self.inner.write(buf)?;
-        self.crc.update(&buf[..n]);
-        self.len += n as u64;
+        self.pass(&buf[..n]);
         Ok(n)
     }
 
     fn flush(&mut self) -> std::io::Result<()> {
         self.inner.flush()
+    }
+}
+
+impl<R: Read> Read for Hashed<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.pass(&buf[..n]);
+        Ok(n)
     }
 }
 
@@ -166,12 +188,7 @@ pub fn write(path: &Path, scene: &Scene, snapshot: &SnapshotRef) -> Result<(), C
     };
     replace_atomic(path, |file| {
         file.write_all(&header(scene, 0, 0)).map_err(io)?;
-        let checked = Checked {
-            inner: &mut *file,
-            crc: crc32fast::Hasher::new(),
-            len: 0,
-        };
-        let mut out = std::io::BufWriter::with_capacity(1 << 20, checked);
+        let mut out = std::io::BufWriter::with_capacity(1 << 20, Hashed::new(&mut *file));
         bincode::serialize_into(&mut out, snapshot).map_err(|e| match *e {
             bincode::ErrorKind::Io(source) => io(source),
             e => panic!("state serialises: {e}"),
@@ -199,20 +216,6 @@ pub fn read_file(scene: &Scene, path: &Path) -> Result<Snapshot, CheckpointError
     let file = std::fs::File::open(path).map_err(io)?;
     let size = file.metadata().map_err(io)?.len();
     read_from(scene, file, size, &path.display().to_string())
-}
-
-/// A reader that keeps the CRC-32 of what passes through it.
-struct Hashed<R> {
-    inner: R,
-    crc: crc32fast::Hasher,
-}
-
-impl<R: Read> Read for Hashed<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.crc.update(&buf[..n]);
-        Ok(n)
-    }
 }
 
 /// Verifies and decodes a checkpoint of `size` bytes read from `input`: the header (magic,
@@ -273,10 +276,7 @@ fn read_from(
     }
     let mut payload = std::io::BufReader::with_capacity(
         (len as usize).clamp(1, 1 << 20),
-        Hashed {
-            inner: input.take(len),
-            crc: crc32fast::Hasher::new(),
-        },
+        Hashed::new(input.take(len)),
     );
     let decoded: Result<Snapshot, _> = bincode::DefaultOptions::new()
         .with_fixint_encoding()
@@ -341,14 +341,6 @@ fn replace_atomic(
         }
     }
     Ok(())
-}
-
-/// Reads a checkpoint file.
-pub fn read(path: &Path) -> Result<Vec<u8>, CheckpointError> {
-    std::fs::read(path).map_err(|source| CheckpointError::Io {
-        path: path.display().to_string(),
-        source,
-    })
 }
 
 #[cfg(test)]

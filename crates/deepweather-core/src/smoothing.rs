@@ -102,57 +102,55 @@ pub fn taubin(
         return Ok(());
     }
     let nb = neighbours(vertices.len(), faces);
-    // 1/deg as trimesh's operator holds it (each row of ones divided by its sum).
-    let weight: Vec<f64> = (0..vertices.len())
-        .map(|a| {
-            let deg = nb.of_vertex(a).len();
-            if deg == 0 {
-                0.0
-            } else {
-                1.0 / deg as f64
-            }
-        })
-        .collect();
     let mut from = vertices.to_vec();
+    let mut to = vec![[0.0f64; 3]; vertices.len()];
     for it in 0..iterations {
-        let (c, sign) = if it % 2 == 0 {
-            (lambda, 1.0)
+        let (c, towards) = if it % 2 == 0 {
+            (lambda, true)
         } else {
-            (mu, -1.0)
+            (mu, false)
         };
-        vertices
-            .par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each(|(ci, out)| {
-                for (i, x) in out.iter_mut().enumerate() {
-                    let a = ci * CHUNK + i;
-                    let row = nb.of_vertex(a);
-                    if row.is_empty() {
-                        *x = from[a];
-                        continue;
-                    }
-                    let w = weight[a];
-                    let mut sum = [0.0f64; 3];
-                    for &b in row {
-                        let y = from[b as usize];
-                        for k in 0..3 {
-                            sum[k] += w * y[k];
-                        }
-                    }
+        to.par_chunks_mut(CHUNK).enumerate().for_each(|(ci, out)| {
+            for (i, x) in out.iter_mut().enumerate() {
+                let a = ci * CHUNK + i;
+                let row = nb.of_vertex(a);
+                if row.is_empty() {
+                    *x = from[a];
+                    continue;
+                }
+                // 1/deg as trimesh's operator holds it (each row of ones over its sum).
+                let w = 1.0 / row.len() as f64;
+                let mut sum = [0.0f64; 3];
+                for &b in row {
+                    let y = from[b as usize];
                     for k in 0..3 {
-                        let dot = sum[k] - from[a][k];
-                        // As numpy evaluates `v += lamb * dot` and `v -= nu * dot`.
-                        x[k] = if sign > 0.0 {
-                            from[a][k] + c * dot
-                        } else {
-                            from[a][k] - c * dot
-                        };
+                        sum[k] += w * y[k];
                     }
                 }
-            });
-        from.copy_from_slice(vertices);
+                for k in 0..3 {
+                    let dot = sum[k] - from[a][k];
+                    // As numpy evaluates `v += lamb * dot` and `v -= nu * dot`.
+                    x[k] = if towards {
+                        from[a][k] + c * dot
+                    } else {
+                        from[a][k] - c * dot
+                    };
+                }
+            }
+        });
+        std::mem::swap(&mut from, &mut to);
     }
+    vertices.copy_from_slice(&from);
     Ok(())
+}
+
+/// The cross product u × v.
+fn cross(u: [f64; 3], v: [f64; 3]) -> [f64; 3] {
+    [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ]
 }
 
 /// Six times the signed volume enclosed by the faces, Σ v₀ · (v₁ × v₂): positive when their
@@ -166,12 +164,8 @@ pub fn signed_volume6(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Result<f64, 
             fs.iter()
                 .map(|f| {
                     let [a, b, c] = f.map(|i| vertices[i as usize]);
-                    let cross = [
-                        b[1] * c[2] - b[2] * c[1],
-                        b[2] * c[0] - b[0] * c[2],
-                        b[0] * c[1] - b[1] * c[0],
-                    ];
-                    a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]
+                    let n = cross(b, c);
+                    a[0] * n[0] + a[1] * n[1] + a[2] * n[2]
                 })
                 .sum::<f64>()
         })
@@ -186,15 +180,10 @@ pub fn vertex_normals(vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Result<Vec<[
     check_faces(vertices.len(), faces)?;
     let face_normal = |f: &[u32; 3]| {
         let [a, b, c] = f.map(|i| vertices[i as usize]);
-        let (u, v) = (
+        cross(
             [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
             [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        );
-        [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ]
+        )
     };
     let normals: Vec<[f64; 3]> = faces.par_iter().map(face_normal).collect();
     // The faces around each vertex, in face order, so each sum runs in a fixed order.

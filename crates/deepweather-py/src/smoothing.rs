@@ -43,8 +43,8 @@ fn rows<'a, T: numpy::Element + Copy>(
 }
 
 /// `vertices` (N, 3) float64 after `iterations` Taubin steps over the triangles `faces`
-/// (M, 3) uint32: trimesh's `filter_taubin(lamb, nu)` with its umbrella Laplacian, to
-/// rounding, in parallel (core `smoothing::taubin`).
+/// (M, 3) uint32: trimesh's `filter_taubin(lamb, nu)` with its umbrella Laplacian, bit for
+/// bit on closed meshes, in parallel (core `smoothing::taubin`).
 #[pyfunction]
 #[pyo3(signature = (vertices, faces, lamb = 0.5, nu = 0.53, iterations = 10))]
 pub fn taubin<'py>(
