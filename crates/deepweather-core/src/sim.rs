@@ -9,7 +9,7 @@ use crate::material::{MaterialId, MaterialTable, MATERIAL_COUNT};
 use crate::scene::{PhaseParams, Scene};
 use crate::state::{EventCounters, State, WaterLedger};
 use crate::stats::{StageTimes, StepStart, WorkCounters, STAGES};
-use crate::voxel::FALLEN;
+use crate::voxel::{EXPOSED, FALLEN, LOOSE};
 use crate::{
     breakage, connectivity, cracks, digest, expansion, falling, growth, numerics, reactions,
     springs, water,
@@ -61,7 +61,7 @@ impl MechanicsSummary {
 }
 
 /// Whole-wall totals of [`Simulation::census`].
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Census {
     counts: [u64; MATERIAL_COUNT],
     held_l: f64,
@@ -501,7 +501,8 @@ impl Simulation {
         row.push(("loose_voxels".into(), m.loose_voxels as f64));
         row.push((
             "kinetic_energy_j".into(),
-            crate::springs::kinetic_energy_j(&self.state, &self.materials),
+            self.pool
+                .install(|| crate::springs::kinetic_energy_j(&self.state, &self.materials)),
         ));
         row.push(("max_displacement_m".into(), m.max_displacement_m));
         row.push(("crack_points".into(), self.state.cracks.points.len() as f64));
@@ -558,81 +559,22 @@ impl Simulation {
     /// mechanics totals.
     fn census(&self) -> Census {
         use rayon::prelude::*;
-        let v = &self.state.voxels;
-        let l = &self.state.lattice;
-        let h = self.scene.patch.h;
-        let vol_l = l.h.powi(3) * 1000.0;
-        let rust = MaterialId::Rust as u8;
-        let ice = MaterialId::Ice as u8;
-        let div = l.coord_div();
         let chunk = water::SUM_CHUNK;
-        let n = v.len();
+        let n = self.state.voxels.len();
+        let cx = self.centre_xs();
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("popcnt");
         let parts: Vec<Census> = self.pool.install(|| {
             (0..n.div_ceil(chunk))
                 .into_par_iter()
                 .map(|c| {
                     let r = c * chunk..((c + 1) * chunk).min(n);
-                    // Intact springs in a loop of their own, which the compiler vectorises.
-                    let mut out = Census {
-                        held_l: water::held_in(v, &self.materials, h, r.clone()),
-                        intact_springs: v.springs[r.clone()]
-                            .iter()
-                            .map(|s| s.count_ones() as u64)
-                            .sum(),
-                        ..Census::default()
-                    };
-                    let m = &mut out.mech;
-                    let mut d2max = 0.0f64;
-                    // Voxels of one material come in runs: counted per run, in a register
-                    // (a count in memory per voxel waits on the previous one's store).
-                    let (mut run_mat, mut run) = (0u8, 0u64);
-                    // The home cell's coordinates and centre, carried along a row: most
-                    // voxels' cells follow the previous one's, one step along x.
-                    let mut at: Option<(u32, usize, usize, usize)> = None;
-                    let mut c = [0.0f64; 3];
-                    for i in r {
-                        let flags = v.flags[i];
-                        if flags & FALLEN != 0 {
-                            continue;
-                        }
-                        let mat = v.material[i];
-                        if mat != run_mat {
-                            out.counts[run_mat as usize] += run;
-                            (run_mat, run) = (mat, 0);
-                        }
-                        run += 1;
-                        if mat == rust {
-                            m.rust_volume_l += v.growth[i] as f64 * vol_l;
-                            m.rust_exposed_voxels += (flags & crate::voxel::EXPOSED != 0) as u64;
-                        } else if mat == ice {
-                            m.ice_volume_l += v.growth[i] as f64 * vol_l;
-                        }
-                        m.loose_voxels += (flags & crate::voxel::LOOSE != 0) as u64;
-                        let cell = v.cell[i];
-                        at = match at {
-                            Some((prev, ix, iy, kz)) if cell == prev + 1 && ix + 1 < l.nx => {
-                                c[0] = l.centre((ix + 1, iy, kz))[0];
-                                Some((cell, ix + 1, iy, kz))
-                            }
-                            _ => {
-                                let (ix, iy, kz) = l.coords_by(div, cell as usize);
-                                c = l.centre((ix, iy, kz));
-                                Some((cell, ix, iy, kz))
-                            }
-                        };
-                        let p = v.pos[i];
-                        let d = [p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]];
-                        // Squared here, the root of the largest taken at the end (the root is
-                        // monotonic, so it is the largest root). A comparison, not `f64::max`:
-                        // the same (a NaN is skipped either way), without the NaN handling.
-                        let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                        if d2 > d2max {
-                            d2max = d2;
-                        }
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        // SAFETY: the CPU has the features (detected above).
+                        return unsafe { self.census_avx2(&cx, r) };
                     }
-                    out.counts[run_mat as usize] += run;
-                    m.max_displacement_m = d2max;
-                    out
+                    self.census_of(&cx, r)
                 })
                 .collect()
         });
@@ -649,6 +591,86 @@ impl Simulation {
         total.intact_springs /= 2;
         total.mech.max_displacement_m = total.mech.max_displacement_m.sqrt();
         total
+    }
+
+    /// The x of the home cell centres, by ix, as [`Lattice::centre`](crate::lattice::Lattice::centre)
+    /// works them out.
+    fn centre_xs(&self) -> Vec<f64> {
+        let l = &self.state.lattice;
+        (0..l.nx).map(|ix| l.centre((ix, 0, 0))[0]).collect()
+    }
+
+    /// The census of the voxels `r`; `max_displacement_m` is the largest squared displacement.
+    ///
+    /// The voxels are taken in segments of one material whose home cells follow one another
+    /// along a row (most of a wall's voxels: the generator makes them in lattice order), so
+    /// that within a segment the material's tests are made once and the home cell centres
+    /// follow from the first: each segment's totals are loops the compiler vectorises, in
+    /// lanes summed in a fixed order.
+    ///
+    /// `cx`: the x of the home cell centres by ix.
+    #[inline(always)]
+    fn census_of(&self, cx: &[f64], r: std::ops::Range<usize>) -> Census {
+        let v = &self.state.voxels;
+        let l = &self.state.lattice;
+        let vol_l = l.h.powi(3) * 1000.0;
+        let div = l.coord_div();
+        // Intact springs in a loop of their own, which the compiler vectorises.
+        let mut out = Census {
+            held_l: water::held_in(v, &self.materials, self.scene.patch.h, r.clone()),
+            intact_springs: v.springs[r.clone()]
+                .iter()
+                .map(|s| s.count_ones() as u64)
+                .sum(),
+            ..Census::default()
+        };
+        let (mut rust_g, mut ice_g) = (0.0f64, 0.0f64);
+        let mut d2max = [0.0f64; LANES];
+        let mut i = r.start;
+        while i < r.end {
+            let (mat, cell) = (v.material[i], v.cell[i]);
+            let (ix, iy, kz) = l.coords_by(div, cell as usize);
+            let most = (l.nx - ix).min(r.end - i);
+            let mut n = 1;
+            while n < most && v.material[i + n] == mat && v.cell[i + n] == cell + n as u32 {
+                n += 1;
+            }
+            let seg = i..i + n;
+            i += n;
+            let flags = &v.flags[seg.clone()];
+            out.counts[mat as usize] += count_where(flags, |f| f & FALLEN == 0);
+            out.mech.loose_voxels += count_where(flags, |f| f & (FALLEN | LOOSE) == LOOSE);
+            if mat == MaterialId::Rust as u8 {
+                out.mech.rust_exposed_voxels +=
+                    count_where(flags, |f| f & (FALLEN | EXPOSED) == EXPOSED);
+                rust_g += water::sum_in_wall(flags, &v.growth[seg.clone()]);
+            } else if mat == MaterialId::Ice as u8 {
+                ice_g += water::sum_in_wall(flags, &v.growth[seg.clone()]);
+            }
+            let c = l.centre((ix, iy, kz));
+            max_d2_along_row(
+                &cx[ix..ix + n],
+                [c[1], c[2]],
+                flags,
+                &v.pos[seg],
+                &mut d2max,
+            );
+        }
+        out.mech.rust_volume_l = rust_g * vol_l;
+        out.mech.ice_volume_l = ice_g * vol_l;
+        // A comparison, not `f64::max`: the same (a NaN is skipped either way).
+        out.mech.max_displacement_m = d2max
+            .iter()
+            .fold(0.0, |a: f64, &b| if b > a { b } else { a });
+        out
+    }
+
+    /// [`Simulation::census_of`] compiled with AVX2 and POPCNT: the same operations in wider
+    /// vectors, so the same values.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,popcnt")]
+    unsafe fn census_avx2(&self, cx: &[f64], r: std::ops::Range<usize>) -> Census {
+        self.census_of(cx, r)
     }
 
     /// The springs as (a, b, intact): voxel ids at each end (each spring once, from the end in
@@ -784,4 +806,144 @@ fn digest_particles(state: &State) -> u64 {
     parts
         .iter()
         .fold(0x9e37_79b9_7f4a_7c15u64, |h, &x| crate::rng::mix64(h ^ x))
+}
+
+/// Lanes of the census's largest displacement.
+const LANES: usize = water::SUM_LANES;
+
+/// How many of `flags` pass `test`.
+#[inline(always)]
+fn count_where(flags: &[u8], test: impl Fn(u8) -> bool) -> u64 {
+    flags.iter().map(|&f| test(f) as u64).sum()
+}
+
+/// The largest squared distance, into `d2max`'s lanes, of the voxels in the wall among
+/// `pos` from their home cells, in one row: centres at x `cx` (one per voxel) and y, z `yz`.
+#[inline(always)]
+fn max_d2_along_row(
+    cx: &[f64],
+    yz: [f64; 2],
+    flags: &[u8],
+    pos: &[[f32; 3]],
+    d2max: &mut [f64; LANES],
+) {
+    let d2 = |cx: f64, p: [f32; 3], f: u8| {
+        let d = [p[0] as f64 - cx, p[1] as f64 - yz[0], p[2] as f64 - yz[1]];
+        let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        if f & FALLEN == 0 {
+            d2
+        } else {
+            0.0
+        }
+    };
+    let (xc, fc, pc) = (
+        cx.chunks_exact(LANES),
+        flags.chunks_exact(LANES),
+        pos.chunks_exact(LANES),
+    );
+    let (xr, fr, pr) = (xc.remainder(), fc.remainder(), pc.remainder());
+    for ((x, f), p) in xc.zip(fc).zip(pc) {
+        for k in 0..LANES {
+            let d = d2(x[k], p[k], f[k]);
+            if d > d2max[k] {
+                d2max[k] = d;
+            }
+        }
+    }
+    for (k, ((&x, &f), &p)) in xr.iter().zip(fr).zip(pr).enumerate() {
+        let d = d2(x, p, f);
+        if d > d2max[k] {
+            d2max[k] = d;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::mix64;
+
+    /// The census's builds (generic and, where the CPU has it, AVX2) give the same totals,
+    /// and those of a plain recount in voxel order, over voxels with every flag, rust and ice,
+    /// moved positions, and home cells out of lattice order (short segments).
+    #[test]
+    fn census_builds_agree_with_a_recount() {
+        let scene = Scene::from_toml_str(crate::preset("small-wall").unwrap(), &[]).unwrap();
+        let mut s = Simulation::new(scene, 1).unwrap();
+        let n = s.state.voxels.len();
+        let v = &mut s.state.voxels;
+        let draw = |i: usize, k: u64| mix64((i as u64) << 8 | k);
+        let unit = |r: u64| (r >> 11) as f64 / (1u64 << 53) as f64;
+        for i in 0..n {
+            // Each flag drawn on its own, so that they come in every combination.
+            let r = draw(i, 0);
+            v.flags[i] |= if r % 16 == 0 { FALLEN } else { 0 }
+                | if (r >> 8) % 8 == 0 { LOOSE } else { 0 }
+                | if (r >> 16) % 4 == 0 { EXPOSED } else { 0 };
+            match draw(i, 1) % 64 {
+                0 | 1 => v.material[i] = MaterialId::Rust as u8,
+                2 => v.material[i] = MaterialId::Ice as u8,
+                _ => {}
+            }
+            v.growth[i] = unit(draw(i, 2)) as f32;
+            v.saturation[i] = unit(draw(i, 3)) as f32;
+            for a in 0..3 {
+                v.pos[i][a] += (unit(draw(i, 4 + a as u64)) - 0.5) as f32 * 2e-3;
+            }
+            if v.flags[i] & FALLEN != 0 {
+                // Fallen voxels lie far off; none of them counts.
+                v.pos[i][2] += 1.0;
+            }
+            if draw(i, 7) % 50 == 0 {
+                let j = (draw(i, 8) % n as u64) as usize;
+                v.cell.swap(i, j);
+            }
+        }
+        let (v, l) = (&s.state.voxels, &s.state.lattice);
+        let cx = s.centre_xs();
+        let generic = s.census_of(&cx, 0..n);
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("popcnt") {
+            // SAFETY: the features were detected.
+            assert_eq!(unsafe { s.census_avx2(&cx, 0..n) }, generic);
+        }
+        let vol_l = l.h.powi(3) * 1000.0;
+        let mut want = Census::default();
+        let mut d2max = 0.0f64;
+        for i in 0..n {
+            want.intact_springs += v.springs[i].count_ones() as u64;
+            if v.flags[i] & FALLEN != 0 {
+                continue;
+            }
+            let mat = v.material[i];
+            want.counts[mat as usize] += 1;
+            want.held_l += v.saturation[i] as f64 * s.materials.by_code(mat).theta_s * vol_l;
+            let m = &mut want.mech;
+            if mat == MaterialId::Rust as u8 {
+                m.rust_volume_l += v.growth[i] as f64 * vol_l;
+                m.rust_exposed_voxels += (v.flags[i] & EXPOSED != 0) as u64;
+            } else if mat == MaterialId::Ice as u8 {
+                m.ice_volume_l += v.growth[i] as f64 * vol_l;
+            }
+            m.loose_voxels += (v.flags[i] & LOOSE != 0) as u64;
+            let c = l.cell_centre(v.cell[i] as usize);
+            d2max = d2max.max((0..3).map(|a| (v.pos[i][a] as f64 - c[a]).powi(2)).sum());
+        }
+        want.mech.max_displacement_m = d2max;
+        let close = |got: f64, want: f64| (got - want).abs() <= 1e-12 * want.abs();
+        let (g, w) = (generic, want);
+        assert_eq!(
+            (g.counts, g.intact_springs, g.mech.loose_voxels),
+            (w.counts, w.intact_springs, w.mech.loose_voxels)
+        );
+        assert_eq!(g.mech.rust_exposed_voxels, w.mech.rust_exposed_voxels);
+        assert_eq!(g.mech.max_displacement_m, w.mech.max_displacement_m);
+        for (got, want) in [
+            (g.held_l, w.held_l),
+            (g.mech.rust_volume_l, w.mech.rust_volume_l),
+            (g.mech.ice_volume_l, w.mech.ice_volume_l),
+        ] {
+            assert!(want > 0.0 && close(got, want), "{got} against {want}");
+        }
+    }
 }

@@ -1995,24 +1995,32 @@ pub fn run(state: &mut State, ctx: &StepContext) {
 }
 
 /// Kinetic energy Σ ½·m·|v|² of the voxels updated in the last step, J (the quasi-static
-/// solver's velocity is the step's displacement over dt).
+/// solver's velocity is the step's displacement over dt): in parallel over fixed chunks of
+/// the touched list ([`crate::water::SUM_CHUNK`]), each summed in order, then the chunks in
+/// order, so the same value on any thread count.
 pub fn kinetic_energy_j(state: &State, materials: &MaterialTable) -> f64 {
+    use rayon::prelude::*;
     let v = &state.voxels;
     let h3 = state.lattice.h.powi(3);
-    state
+    let parts: Vec<f64> = state
         .solver
         .touched
-        .iter()
-        .map(|&i| {
-            let i = i as usize;
-            let m = materials.by_code(v.material[i]).density_kg_m3 * h3;
-            let u = v.vel[i];
-            0.5 * m
-                * (u[0] as f64 * u[0] as f64
-                    + u[1] as f64 * u[1] as f64
-                    + u[2] as f64 * u[2] as f64)
+        .par_chunks(crate::water::SUM_CHUNK)
+        .map(|ids| {
+            ids.iter()
+                .map(|&i| {
+                    let i = i as usize;
+                    let m = materials.by_code(v.material[i]).density_kg_m3 * h3;
+                    let u = v.vel[i];
+                    0.5 * m
+                        * (u[0] as f64 * u[0] as f64
+                            + u[1] as f64 * u[1] as f64
+                            + u[2] as f64 * u[2] as f64)
+                })
+                .sum::<f64>()
         })
-        .sum()
+        .collect();
+    parts.iter().sum()
 }
 
 #[cfg(test)]

@@ -1981,7 +1981,9 @@ pub fn held_l(voxels: &VoxelSet, materials: &MaterialTable, h: f64) -> f64 {
 /// summed in order, then the chunks in order, so the sums do not depend on the thread count.
 pub const SUM_CHUNK: usize = 1 << 14;
 
-/// Water held by the voxels `range` in the wall, litres, summed in order.
+/// Water held by the voxels `range` in the wall, litres: per run of voxels of one material,
+/// θ_s·h³ times the run's Σ s ([`sum_in_wall`]), the runs summed in order.
+#[inline]
 pub fn held_in(
     voxels: &VoxelSet,
     materials: &MaterialTable,
@@ -1990,13 +1992,41 @@ pub fn held_in(
 ) -> f64 {
     let vol_l = h.powi(3) * 1000.0;
     let mut total = 0.0;
-    for i in range {
-        if voxels.flags[i] & FALLEN == 0 {
-            total +=
-                voxels.saturation[i] as f64 * materials.by_code(voxels.material[i]).theta_s * vol_l;
-        }
+    let mut i = range.start;
+    while i < range.end {
+        let mat = voxels.material[i];
+        let n = voxels.material[i..range.end]
+            .iter()
+            .position(|&m| m != mat)
+            .unwrap_or(range.end - i);
+        let run = i..i + n;
+        i += n;
+        let theta_l = materials.by_code(mat).theta_s * vol_l;
+        total += theta_l * sum_in_wall(&voxels.flags[run.clone()], &voxels.saturation[run]);
     }
     total
+}
+
+/// Lanes of the whole-wall sums ([`sum_in_wall`]).
+pub const SUM_LANES: usize = 4;
+
+/// Σ `x` over the voxels in the wall (not fallen) of a run whose flags are `flags`, in f64:
+/// [`SUM_LANES`] partial sums, each in order, then summed in order (loops the compiler
+/// vectorises; the same value at any vector width).
+#[inline(always)]
+pub fn sum_in_wall(flags: &[u8], x: &[f32]) -> f64 {
+    let mut acc = [0.0f64; SUM_LANES];
+    let (fc, xc) = (flags.chunks_exact(SUM_LANES), x.chunks_exact(SUM_LANES));
+    let (fr, xr) = (fc.remainder(), xc.remainder());
+    for (f, x) in fc.zip(xc) {
+        for k in 0..SUM_LANES {
+            acc[k] += if f[k] & FALLEN == 0 { x[k] as f64 } else { 0.0 };
+        }
+    }
+    for (k, (&f, &x)) in fr.iter().zip(xr).enumerate() {
+        acc[k] += if f & FALLEN == 0 { x as f64 } else { 0.0 };
+    }
+    acc.iter().sum()
 }
 
 /// Everything the continuum transport (`diffusion` mode) reads at the start of a step, as
