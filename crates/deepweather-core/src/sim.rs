@@ -907,6 +907,27 @@ mod tests {
             // SAFETY: the features were detected.
             assert_eq!(unsafe { s.census_avx2(&cx, 0..n) }, generic);
         }
+        // Chunks may start and end mid-row; the whole-wall census sums them as the stats row
+        // does, and its water held is `water::held_l`'s.
+        let k = n / 2 + 3;
+        let (a, b) = (s.census_of(&cx, 0..k), s.census_of(&cx, k..n));
+        assert_eq!(
+            a.counts
+                .iter()
+                .zip(b.counts)
+                .map(|(x, y)| x + y)
+                .collect::<Vec<_>>(),
+            generic.counts
+        );
+        assert_eq!(
+            a.mech.loose_voxels + b.mech.loose_voxels,
+            generic.mech.loose_voxels
+        );
+        assert_eq!(
+            a.mech.max_displacement_m.max(b.mech.max_displacement_m),
+            generic.mech.max_displacement_m
+        );
+        assert_eq!(s.census().held_l, s.water_held_l());
         let vol_l = l.h.powi(3) * 1000.0;
         let mut want = Census::default();
         let mut d2max = 0.0f64;
