@@ -563,7 +563,8 @@ impl Simulation {
         let n = self.state.voxels.len();
         let cx = self.centre_xs();
         #[cfg(target_arch = "x86_64")]
-        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("popcnt");
+        let avx2 =
+            self.state.solver.isa() >= springs::Isa::Avx2 && is_x86_feature_detected!("popcnt");
         let parts: Vec<Census> = self.pool.install(|| {
             (0..n.div_ceil(chunk))
                 .into_par_iter()
@@ -571,7 +572,7 @@ impl Simulation {
                     let r = c * chunk..((c + 1) * chunk).min(n);
                     #[cfg(target_arch = "x86_64")]
                     if avx2 {
-                        // SAFETY: the CPU has the features (detected above).
+                        // SAFETY: the CPU has the features (`Isa::detect`, and POPCNT above).
                         return unsafe { self.census_avx2(&cx, r) };
                     }
                     self.census_of(&cx, r)
@@ -899,6 +900,10 @@ mod tests {
                 v.cell.swap(i, j);
             }
         }
+        // The whole-wall census picks its build as the sweep does: the same either way.
+        let widest = s.census();
+        s.state.solver.isa_limit = Some(springs::Isa::Sse2);
+        assert_eq!(s.census(), widest);
         let (v, l) = (&s.state.voxels, &s.state.lattice);
         let cx = s.centre_xs();
         let generic = s.census_of(&cx, 0..n);

@@ -212,9 +212,9 @@ pub struct SolverState {
     /// Block copies kept over the sweeps of a step.
     #[serde(skip)]
     cache: BlockCache,
-    /// The widest vector build the sweep may use (`None`: the CPU's widest, [`Isa::detect`]);
-    /// every build gives the same bits, so this only lets tests and A/B measurements run the
-    /// narrower ones on a CPU that has the wider.
+    /// The widest vector build the sweep and the stats row's census may use (`None`: the
+    /// CPU's widest, [`Isa::detect`]); every build gives the same bits, so this only lets
+    /// tests and A/B measurements run the narrower ones on a CPU that has the wider.
     #[serde(skip)]
     pub isa_limit: Option<Isa>,
 }
@@ -291,6 +291,12 @@ impl SolverState {
     /// stage again ([`Clone`] leaves them behind).
     pub fn reuse_buffers(&mut self, from: &mut SolverState) {
         self.cache = std::mem::take(&mut from.cache);
+    }
+
+    /// The vector build to use: the CPU's widest, within [`SolverState::isa_limit`].
+    pub fn isa(&self) -> Isa {
+        let widest = Isa::detect();
+        self.isa_limit.map_or(widest, |l| l.min(widest))
     }
 
     /// Grows the per-voxel arrays to `n` voxels.
@@ -1781,8 +1787,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let extent = lattice.nx.max(lattice.ny).max(lattice.nk()) as f32 * h;
     let tol = (mp.tolerance_m as f32).max(f32::EPSILON * extent);
     let step_stamp = (ctx.step as u32).wrapping_add(1);
-    let widest = Isa::detect();
-    let isa = solver.isa_limit.map_or(widest, |l| l.min(widest));
+    let isa = solver.isa();
     let pairs = solver.pairs.as_ref().expect("built above").clone();
     let stiff = Stiffness::new(&pairs);
 
