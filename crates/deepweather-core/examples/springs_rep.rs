@@ -13,6 +13,11 @@
 //! the output folder DIR (`deepweather run`) after WARMUP more steps of that run, as it would
 //! go on (nothing held wet; PRESET is then ignored): a stage late in a real run, e.g.
 //! `--from out/standard-wall standard-wall 2 11 - water`.
+//!
+//! The line ends with the state's digest after the last repeat (the same for two builds that
+//! leave the stage's bits as they were); for the water stage a second line gives the
+//! particles, hops and flight substeps of one repeat. With `SPRINGS_REP_TIMES` set, every
+//! repeat's time is printed too, in order (the machine's speed drifts within a run).
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::stats::STAGES;
@@ -70,6 +75,7 @@ fn main() {
         sim.run_stage(before);
     }
     let base = sim.state.clone();
+    let w0 = base.moisture.counters;
     let mut times = Vec::new();
     for _ in 0..reps {
         let mut next = base.clone();
@@ -77,15 +83,28 @@ fn main() {
         sim.state = next;
         times.push(sim.run_stage(stage).as_secs_f64() * 1e3);
     }
+    if std::env::var_os("SPRINGS_REP_TIMES").is_some() {
+        eprintln!("{times:.1?}");
+    }
     times.sort_by(f64::total_cmp);
     let sv = &sim.state.solver;
     println!(
-        "{stage_name} min {:.1} ms median {:.1} ms updates {} evals {} residual {} ({} reps)",
+        "{stage_name} min {:.1} ms median {:.1} ms updates {} evals {} residual {} ({} reps) digest {:016x}",
         times[0],
         times[reps / 2],
         sv.last_updates,
         sv.last_spring_evals,
         sv.residual.len(),
-        reps
+        reps,
+        sim.digest()
     );
+    if stage_name == "water" {
+        let w = sim.state.moisture.counters;
+        println!(
+            "water particles {} hops {} flight substeps {} (one rep)",
+            w.particles_processed - w0.particles_processed,
+            w.hops - w0.hops,
+            w.flight_substeps - w0.flight_substeps
+        );
+    }
 }

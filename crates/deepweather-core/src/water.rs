@@ -508,13 +508,24 @@ struct Walk<'a> {
 struct Hops {
     cond: [[f64; MATERIAL_COUNT]; MATERIAL_COUNT],
     kind: [u8; MATERIAL_COUNT],
+    /// By the cell's material and a neighbour's cell code ([`cell_codes`]): the hop's
+    /// conductance, with an empty neighbour (code 0) open at the cell's own g.
+    by_code: [[f64; CODE_MASK + 1]; MATERIAL_COUNT],
+    /// By a neighbour's cell code: the kind of hop, 1 (open) where it is empty.
+    kind_by_code: [u8; CODE_MASK + 1],
 }
+
+/// Cell codes run from 0 to [`MATERIAL_COUNT`]; the tables by code have this many + 1
+/// entries (a power of two), so that a code masked with it needs no bounds check.
+const CODE_MASK: usize = (MATERIAL_COUNT + 1).next_power_of_two() - 1;
 
 impl Hops {
     fn new(params: &[MoistureParams]) -> Hops {
         let mut h = Hops {
             cond: [[0.0; MATERIAL_COUNT]; MATERIAL_COUNT],
             kind: [0; MATERIAL_COUNT],
+            by_code: [[0.0; CODE_MASK + 1]; MATERIAL_COUNT],
+            kind_by_code: [0; CODE_MASK + 1],
         };
         for (m2, p2) in params.iter().enumerate().take(MATERIAL_COUNT) {
             h.kind[m2] = if p2.film {
@@ -533,6 +544,12 @@ impl Hops {
                 };
             }
         }
+        h.kind_by_code[0] = 1;
+        h.kind_by_code[1..=MATERIAL_COUNT].copy_from_slice(&h.kind);
+        for (m, p) in params.iter().enumerate().take(MATERIAL_COUNT) {
+            h.by_code[m][0] = p.conductance_m2_s;
+            h.by_code[m][1..=MATERIAL_COUNT].copy_from_slice(&h.cond[m]);
+        }
         h
     }
 }
@@ -543,23 +560,26 @@ impl Walk<'_> {
         (self.code[cell] != 0).then(|| self.lat.occupancy[cell] as usize)
     }
 
-    /// Whether voxel `v`, at saturation `s`, absorbs a particle that draws `u` (Eq. 6).
+    /// Whether a voxel of material `m`, at saturation `s`, absorbs a particle that draws `u`
+    /// (Eq. 6).
     #[inline]
-    fn absorbs_at(&self, v: usize, s: f32, u: f64) -> bool {
-        let t = &self.tables[self.material[v] as usize];
-        let x = (s.clamp(0.0, 1.0) as f64 * (ABSORPTION_TABLE - 1) as f64) as usize;
+    fn absorbs_at(&self, m: usize, s: f32, u: f64) -> bool {
+        let t = &self.tables[m];
+        // The index of s clamped to [0, 1] (0 for NaN): the cast saturates, then the clamp.
+        let last = ABSORPTION_TABLE - 1;
+        let x = ((s as f64 * last as f64) as i32).clamp(0, last as i32) as usize;
         u < t[x] as f64
     }
 
     #[inline]
-    fn absorbs(&self, v: usize, s: f32, rng: &mut Rng) -> bool {
-        self.absorbs_at(v, s, rng.uniform())
+    fn absorbs(&self, m: usize, s: f32, rng: &mut Rng) -> bool {
+        self.absorbs_at(m, s, rng.uniform())
     }
 
-    /// [`deposit`] into `sat`, the saturation of voxel `v`, at `v`'s capacity.
+    /// [`deposit`] into `sat`, the saturation of a voxel of material `m`, at its capacity.
     #[inline]
-    fn deposit_at(&self, v: usize, sat: &mut f32, water: f64, carry: &mut f64) -> f64 {
-        deposit(sat, self.cap_l[self.material[v] as usize], water, carry)
+    fn deposit_at(&self, m: usize, sat: &mut f32, water: f64, carry: &mut f64) -> f64 {
+        deposit(sat, self.cap_l[m], water, carry)
     }
 }
 
@@ -1091,7 +1111,7 @@ fn resume<S: Soil>(
         p.flags |= ENTERED;
         if mp.film {
             // Film (iron): deposit or run on; it cannot be entered.
-            if soil.soak(walk, vox, &mut p.water_l, rng) {
+            if soil.soak(walk, vox, m, &mut p.water_l, rng) {
                 return Next::Done(Fate::Absorbed);
             }
             return slide_on(walk, p, fl, prev);
@@ -1100,7 +1120,7 @@ fn resume<S: Soil>(
         p.flags |= WALKING;
         p.cell = cell as u32;
         // Roulette at the cell it lands in.
-        if soil.soak(walk, vox, &mut p.water_l, rng) {
+        if soil.soak(walk, vox, m, &mut p.water_l, rng) {
             return Next::Done(Fate::Absorbed);
         }
     }
@@ -1120,58 +1140,72 @@ fn resume<S: Soil>(
             p.vel = [0.0; 3];
             break;
         };
-        let m = walk.material[vc] as usize;
-        let g = walk.params[m].conductance_m2_s;
-        // Conductance of each face neighbour: open (empty) g, film g, porous harmonic mean.
+        // The cell's code is its voxel's material + 1 ([`cell_codes`]); the walk reads
+        // materials from the codes it has loaded instead of the voxels'.
+        let m = walk.code[c] as usize - 1;
+        // Conductance of each face neighbour (`Hops::by_code`): open (empty) g, film g,
+        // porous harmonic mean; none outside the lattice. The six are read without a branch
+        // on what they hold, and a neighbour outside the lattice reads the cell itself.
+        let (inside, nbs) = face_cells(walk, c);
+        let row = &walk.hops.by_code[m];
+        let mut code = [0u8; 6];
         let mut cond = [0.0f64; 6];
-        let mut kind = [0u8; 6]; // 0 none, 1 open, 2 film, 3 porous
         let mut total = 0.0;
-        let nbs = face_neighbours(walk, c);
         for k in 0..6 {
-            let Some(n) = nbs[k] else {
-                continue;
-            };
-            match walk.code[n] {
-                0 => {
-                    cond[k] = g;
-                    kind[k] = 1;
-                }
-                code => {
-                    // The walk reads the voxel id of the neighbour it draws: its
-                    // occupancy, a cache miss more often than not, is fetched meanwhile.
-                    prefetch(&lat.occupancy, n);
-                    let m2 = code as usize - 1;
-                    cond[k] = walk.hops.cond[m][m2];
-                    kind[k] = walk.hops.kind[m2];
-                }
+            // The walk reads the voxel id of the neighbour it draws: its occupancy, a
+            // cache miss more often than not for those a row or a plane away, is fetched
+            // meanwhile (those along the row share the cell's line, as a rule).
+            if k >= 2 {
+                prefetch(&lat.occupancy, nbs[k]);
             }
+            code[k] = walk.code[nbs[k]];
+            cond[k] = if inside >> k & 1 != 0 {
+                row[code[k] as usize & CODE_MASK]
+            } else {
+                0.0
+            };
+            // Adding a 0 leaves `total` as it was: the sum of the neighbours that are there.
             total += cond[k];
         }
         if total <= 0.0 {
             p.flags |= STUCK;
             return Next::Done(Fate::Alive);
         }
+        // The first direction k (of the first five) that `u`, less the conductances before
+        // it, falls within, else the sixth; then back to the last one with a conductance.
+        // Each comparison is the one the loop `while k < 5 && (u >= cond[k] || cond[k] ==
+        // 0) { u -= cond[k]; k += 1 }` makes, on the same `u`, without a branch on the draw.
         let mut u = rng.uniform() * total;
-        let mut k = 0;
-        while k < 5 && (u >= cond[k] || cond[k] == 0.0) {
-            u -= cond[k];
-            k += 1;
+        let mut stop = 1u32 << 5;
+        let mut held = 0u32;
+        for (k, &ck) in cond.iter().enumerate() {
+            let has = (ck != 0.0) as u32;
+            held |= has << k;
+            if k < 5 {
+                // Not `u < ck`: where either is NaN the loop stops, and so does this.
+                #[allow(clippy::neg_cmp_op_on_partial_ord)]
+                let within = !(u >= ck);
+                stop |= (within as u32 & has) << k;
+                u -= ck;
+            }
         }
-        while cond[k] == 0.0 {
-            k -= 1;
-        }
-        match kind[k] {
+        let first = stop.trailing_zeros();
+        let k = (31 - (held & ((2 << first) - 1)).leading_zeros()) as usize;
+        let kind = walk.hops.kind_by_code[code[k] as usize & CODE_MASK];
+        // The neighbour's material, where it has a voxel.
+        let m2 = (code[k] as usize).wrapping_sub(1);
+        match kind {
             1 => {
                 if p.tries > 0 {
                     // Back out onto the ponded surface: re-enters the same cell.
                     p.tries -= 1;
-                    if soil.soak(walk, vc, &mut p.water_l, rng) {
+                    if soil.soak(walk, vc, m, &mut p.water_l, rng) {
                         return Next::Done(Fate::Absorbed);
                     }
                     continue;
                 }
                 // Leaves into the empty cell as a film flow, under gravity.
-                let n = nbs[k].expect("open neighbour");
+                let n = nbs[k];
                 let cc = lat.cell_centre(c);
                 let nc = lat.cell_centre(n);
                 let o = OFFSETS[k];
@@ -1181,13 +1215,13 @@ fn resume<S: Soil>(
                 break;
             }
             2 => {
-                let w = lat.occupancy[nbs[k].expect("film neighbour")] as usize;
-                if soil.soak(walk, w, &mut p.water_l, rng) {
+                let w = lat.occupancy[nbs[k]] as usize;
+                if soil.soak(walk, w, m2, &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
             _ => {
-                let n = nbs[k].expect("porous neighbour");
+                let n = nbs[k];
                 p.cell = n as u32;
                 // The next hop reads the codes of n's neighbours; those a row or a plane
                 // away are fetched while the roulette runs.
@@ -1200,7 +1234,7 @@ fn resume<S: Soil>(
                 ] {
                     prefetch(walk.code, c);
                 }
-                if soil.soak(walk, lat.occupancy[n] as usize, &mut p.water_l, rng) {
+                if soil.soak(walk, lat.occupancy[n] as usize, m2, &mut p.water_l, rng) {
                     return Next::Done(Fate::Absorbed);
                 }
             }
@@ -1252,9 +1286,9 @@ impl Walker {
 /// guess against the saturations at the start of the wave ([`Guess`]), applied later, in
 /// particle order, where it read what [`Direct`] would have read ([`apply`]).
 trait Soil {
-    /// Russian roulette at voxel `v`; when it absorbs, the particle deposits its water there
-    /// (`water`, less what fits). Returns whether the particle is used up.
-    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool;
+    /// Russian roulette at voxel `v`, of material `m`; when it absorbs, the particle deposits
+    /// its water there (`water`, less what fits). Returns whether the particle is used up.
+    fn soak(&mut self, walk: &Walk, v: usize, m: usize, water: &mut f64, rng: &mut Rng) -> bool;
 }
 
 /// The saturations and the rounding carry of the step, read and written in place; each
@@ -1267,11 +1301,11 @@ struct Direct<'a> {
 
 impl Soil for Direct<'_> {
     #[inline]
-    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool {
-        if !walk.absorbs(v, self.sat[v], rng) {
+    fn soak(&mut self, walk: &Walk, v: usize, m: usize, water: &mut f64, rng: &mut Rng) -> bool {
+        if !walk.absorbs(m, self.sat[v], rng) {
             return false;
         }
-        *water = walk.deposit_at(v, &mut self.sat[v], *water, self.carry);
+        *water = walk.deposit_at(m, &mut self.sat[v], *water, self.carry);
         self.marks.set(v);
         *water <= 0.0
     }
@@ -1314,11 +1348,13 @@ impl Marks {
     }
 }
 
-/// One roulette of a guessed walk: at voxel `v` it drew `u`, absorbed or not, and whether
+/// One roulette of a guessed walk: at voxel `v`, of material `m`, it drew `u`, absorbed or not, and whether
 /// that used the particle up.
 #[derive(Clone, Copy, Debug)]
 struct Soak {
     v: u32,
+    /// The voxel's material.
+    m: u8,
     absorbed: bool,
     done: bool,
     u: f64,
@@ -1337,22 +1373,23 @@ struct Guess<'a> {
 
 impl Soil for Guess<'_> {
     #[inline]
-    fn soak(&mut self, walk: &Walk, v: usize, water: &mut f64, rng: &mut Rng) -> bool {
+    fn soak(&mut self, walk: &Walk, v: usize, m: usize, water: &mut f64, rng: &mut Rng) -> bool {
         let read = match self.own.iter().rev().find(|o| o.0 as usize == v) {
             Some(&(_, s)) => s,
             None => self.sat[v],
         };
         let u = rng.uniform();
-        let absorbed = walk.absorbs_at(v, read, u);
+        let absorbed = walk.absorbs_at(m, read, u);
         let mut done = false;
         if absorbed {
             let mut s = read;
-            *water = walk.deposit_at(v, &mut s, *water, &mut self.carry);
+            *water = walk.deposit_at(m, &mut s, *water, &mut self.carry);
             self.own.push((v as u32, s));
             done = *water <= 0.0;
         }
         self.log.push(Soak {
             v: v as u32,
+            m: m as u8,
             absorbed,
             done,
             u,
@@ -1383,11 +1420,11 @@ fn apply(
     let carry0 = *carry;
     undo.clear();
     for r in log {
-        let v = r.v as usize;
-        let mut ok = !marks.has(v) || walk.absorbs_at(v, sat[v], r.u) == r.absorbed;
+        let (v, m) = (r.v as usize, r.m as usize);
+        let mut ok = !marks.has(v) || walk.absorbs_at(m, sat[v], r.u) == r.absorbed;
         if ok && r.absorbed {
             undo.push((r.v, sat[v]));
-            water = walk.deposit_at(v, &mut sat[v], water, carry);
+            water = walk.deposit_at(m, &mut sat[v], water, carry);
             marks.set(v);
             ok = (water <= 0.0) == r.done;
         }
@@ -1547,20 +1584,38 @@ fn clear_planes(lat: &Lattice) -> usize {
         .unwrap_or(lat.nk())
 }
 
-/// The 6 face neighbours of `cell` in `lattice::OFFSETS` order (None outside the lattice).
+/// The 6 face neighbours of `cell` in `lattice::OFFSETS` order, and a bit each (bit k for
+/// the k-th) where it is inside the lattice; a neighbour outside is `cell` itself.
 #[inline]
-fn face_neighbours(walk: &Walk, cell: usize) -> [Option<usize>; 6] {
+fn face_cells(walk: &Walk, cell: usize) -> (u32, [usize; 6]) {
     let lat = walk.lat;
     let (ix, iy, kz) = lat.coords_by(walk.div, cell);
     let (nx, plane) = (lat.nx, lat.nx * lat.ny);
-    [
-        (ix + 1 < lat.nx).then(|| cell + 1),
-        (ix > 0).then(|| cell - 1),
-        (iy + 1 < lat.ny).then(|| cell + nx),
-        (iy > 0).then(|| cell - nx),
-        (kz + 1 < lat.nk()).then(|| cell + plane),
-        (kz > 0).then(|| cell - plane),
-    ]
+    let ins = [
+        ix + 1 < lat.nx,
+        ix > 0,
+        iy + 1 < lat.ny,
+        iy > 0,
+        kz + 1 < lat.nk(),
+        kz > 0,
+    ];
+    let step = [
+        1,
+        1usize.wrapping_neg(),
+        nx,
+        nx.wrapping_neg(),
+        plane,
+        plane.wrapping_neg(),
+    ];
+    let mut inside = 0u32;
+    let mut cells = [cell; 6];
+    for k in 0..6 {
+        inside |= (ins[k] as u32) << k;
+        if ins[k] {
+            cells[k] = cell.wrapping_add(step[k]);
+        }
+    }
+    (inside, cells)
 }
 
 /// A particle blocked in an empty cell slides down: returns false when the cell below is
@@ -2168,6 +2223,7 @@ steps = 1
         let (v, w) = (porous[0], porous[1]);
         let soak = |v: usize, absorbed: bool, done: bool| Soak {
             v: v as u32,
+            m: walk.material[v],
             absorbed,
             done,
             u: 0.0,
