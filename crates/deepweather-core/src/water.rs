@@ -1008,6 +1008,9 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
         // One substep of every lane (empty lanes move harmlessly): semi-implicit Euler.
         let prev = p;
         let mut cell = [[0.0f64; N]; 3];
+        // The same, as integers (exact wherever they are within the lattice: the floor of
+        // a coordinate is an integer, and the conversion truncates).
+        let mut icell = [[0i32; N]; 3];
         for o in (0..N).step_by(4) {
             let ld = |x: &[f64; N]| _mm256_loadu_pd(x.as_ptr().add(o));
             let (vx, mut vy, vz) = (ld(&v[0]), ld(&v[1]), ld(&v[2]));
@@ -1031,6 +1034,7 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
                     f = _mm256_add_pd(f, c_margin);
                 }
                 _mm256_storeu_pd(cell[a].as_mut_ptr().add(o), f);
+                _mm_storeu_si128(icell[a].as_mut_ptr().add(o).cast(), _mm256_cvttpd_epi32(f));
             }
         }
         // Where each lane is now (as `Lattice::cell_at`: its `floor` and this one agree on
@@ -1044,7 +1048,8 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
                 store!(l, Flight::Left);
                 continue;
             }
-            let c = lat.index(fx as usize, fy as usize, fz as usize);
+            let [ix, iy, kz] = [0, 1, 2].map(|a| icell[a][l] as usize);
+            let c = lat.index(ix, iy, kz);
             if c < walk.clear_below {
                 continue;
             }
@@ -1300,7 +1305,7 @@ struct Direct<'a> {
 }
 
 impl Soil for Direct<'_> {
-    #[inline]
+    #[inline(always)]
     fn soak(&mut self, walk: &Walk, v: usize, m: usize, water: &mut f64, rng: &mut Rng) -> bool {
         if !walk.absorbs(m, self.sat[v], rng) {
             return false;
@@ -1372,7 +1377,7 @@ struct Guess<'a> {
 }
 
 impl Soil for Guess<'_> {
-    #[inline]
+    #[inline(always)]
     fn soak(&mut self, walk: &Walk, v: usize, m: usize, water: &mut f64, rng: &mut Rng) -> bool {
         let read = match self.own.iter().rev().find(|o| o.0 as usize == v) {
             Some(&(_, s)) => s,
