@@ -1176,26 +1176,7 @@ fn resume<S: Soil>(
             p.flags |= STUCK;
             return Next::Done(Fate::Alive);
         }
-        // The first direction k (of the first five) that `u`, less the conductances before
-        // it, falls within, else the sixth; then back to the last one with a conductance.
-        // Each comparison is the one the loop `while k < 5 && (u >= cond[k] || cond[k] ==
-        // 0) { u -= cond[k]; k += 1 }` makes, on the same `u`, without a branch on the draw.
-        let mut u = rng.uniform() * total;
-        let mut stop = 1u32 << 5;
-        let mut held = 0u32;
-        for (k, &ck) in cond.iter().enumerate() {
-            let has = (ck != 0.0) as u32;
-            held |= has << k;
-            if k < 5 {
-                // Not `u < ck`: where either is NaN the loop stops, and so does this.
-                #[allow(clippy::neg_cmp_op_on_partial_ord)]
-                let within = !(u >= ck);
-                stop |= (within as u32 & has) << k;
-                u -= ck;
-            }
-        }
-        let first = stop.trailing_zeros();
-        let k = (31 - (held & ((2 << first) - 1)).leading_zeros()) as usize;
+        let k = draw_direction(&cond, rng.uniform() * total);
         let kind = walk.hops.kind_by_code[code[k] as usize & CODE_MASK];
         // The neighbour's material, where it has a voxel.
         let m2 = (code[k] as usize).wrapping_sub(1);
@@ -1252,6 +1233,30 @@ fn resume<S: Soil>(
     fl.p = p.pos.map(|x| x as f64);
     fl.v = p.vel.map(|x| x as f64);
     Next::Fly
+}
+
+/// The direction a hop takes, for conductances `cond` (at least one not 0) and a draw `u` in
+/// [0, Σ cond): the first direction k (of the first five) that `u`, less the conductances
+/// before it, falls within, else the sixth; then back to the last one with a conductance.
+/// Each comparison is the one the loop `while k < 5 && (u >= cond[k] || cond[k] == 0) { u -=
+/// cond[k]; k += 1 }` makes, on the same `u`, without a branch on the draw.
+#[inline]
+fn draw_direction(cond: &[f64; 6], mut u: f64) -> usize {
+    let mut stop = 1u32 << 5;
+    let mut held = 0u32;
+    for (k, &ck) in cond.iter().enumerate() {
+        let has = (ck != 0.0) as u32;
+        held |= has << k;
+        if k < 5 {
+            // Not `u < ck`: where either is NaN the loop stops, and so does this.
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            let within = !(u >= ck);
+            stop |= (within as u32 & has) << k;
+            u -= ck;
+        }
+    }
+    let first = stop.trailing_zeros();
+    (31 - (held & ((2 << first) - 1)).leading_zeros()) as usize
 }
 
 /// One particle's fields while it moves ([`resume`]), taken out of the set and put back.
@@ -2289,6 +2294,59 @@ steps = 1
     /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
     /// it: same end, position, velocity, time left and substeps, over holes in the wall,
     /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
+    /// The loop the hop's draw replaced: the direction it takes for conductances `cond`.
+    fn draw_by_loop(cond: &[f64; 6], mut u: f64) -> usize {
+        let mut k = 0;
+        while k < 5 && (u >= cond[k] || cond[k] == 0.0) {
+            u -= cond[k];
+            k += 1;
+        }
+        while cond[k] == 0.0 {
+            k -= 1;
+        }
+        k
+    }
+
+    #[test]
+    fn a_hop_draws_the_direction_the_loop_drew() {
+        let mut rng = Rng::new(7, Stream::Walk, 0, 0);
+        let mut drawn = [0usize; 6];
+        for case in 0..200_000 {
+            // Conductances of a few sizes, some 0 (no neighbour there), at least one not.
+            let mut cond = [0.0f64; 6];
+            for c in cond.iter_mut() {
+                *c = match (rng.uniform() * 4.0) as u32 {
+                    0 => 0.0,
+                    1 => 1e-9 * (1.0 + rng.uniform()),
+                    2 => 2e-9,
+                    _ => 3e-7 * rng.uniform(),
+                };
+            }
+            if cond.iter().all(|&c| c == 0.0) {
+                cond[case % 6] = 1e-9;
+            }
+            let total: f64 = cond.iter().sum();
+            // Draws across [0, total), and on the edges between directions.
+            let mut edges = vec![0.0, total * (1.0 - f64::EPSILON), rng.uniform() * total];
+            let mut run = 0.0;
+            for &c in &cond {
+                run += c;
+                edges.push(run);
+                edges.push(run * (1.0 - f64::EPSILON));
+            }
+            for u in edges {
+                let k = draw_direction(&cond, u);
+                assert_eq!(k, draw_by_loop(&cond, u), "cond {cond:?}, u {u}");
+                assert!(
+                    cond[k] != 0.0,
+                    "a direction without a conductance: {cond:?}, u {u}"
+                );
+                drawn[k] += 1;
+            }
+        }
+        assert!(drawn.iter().all(|&n| n > 10_000), "{drawn:?}");
+    }
+
     #[test]
     fn lanes_fly_the_bits_of_the_single_flight() {
         #[cfg(target_arch = "x86_64")]
