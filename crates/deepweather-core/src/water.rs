@@ -500,19 +500,17 @@ struct Walk<'a> {
     div: Option<CoordDiv>,
 }
 
-/// What a walking particle sees of a neighbour voxel, by the materials of its cell and the
-/// neighbour's: the hop's conductance (a film: the cell's own g; porous: the harmonic mean of
-/// the two g, as `2·g·g₂/(g + g₂)`; otherwise none) and the kind of hop (2 film, 3 porous,
-/// 0 none), computed once per stage instead of per hop.
+/// What a walking particle sees of a face neighbour, by its cell's material and the
+/// neighbour's cell code ([`cell_codes`]: 0 empty, else the material + 1): the hop's
+/// conductance (empty: open, the cell's own g; a film: the cell's own g; porous: the
+/// harmonic mean of the two g, as `2·g·g₂/(g + g₂)`; otherwise none) and the kind of hop
+/// (1 open, 2 film, 3 porous, 0 none), computed once per stage instead of per hop.
 #[derive(Clone, Copy)]
 struct Hops {
-    cond: [[f64; MATERIAL_COUNT]; MATERIAL_COUNT],
-    kind: [u8; MATERIAL_COUNT],
-    /// By the cell's material and a neighbour's cell code ([`cell_codes`]): the hop's
-    /// conductance, with an empty neighbour (code 0) open at the cell's own g.
-    by_code: [[f64; CODE_MASK + 1]; MATERIAL_COUNT],
-    /// By a neighbour's cell code: the kind of hop, 1 (open) where it is empty.
-    kind_by_code: [u8; CODE_MASK + 1],
+    /// By the cell's material and the neighbour's code.
+    cond: [[f64; CODE_MASK + 1]; MATERIAL_COUNT],
+    /// By the neighbour's code.
+    kind: [u8; CODE_MASK + 1],
 }
 
 /// Cell codes run from 0 to [`MATERIAL_COUNT`]; the tables by code have this many + 1
@@ -522,13 +520,16 @@ const CODE_MASK: usize = (MATERIAL_COUNT + 1).next_power_of_two() - 1;
 impl Hops {
     fn new(params: &[MoistureParams]) -> Hops {
         let mut h = Hops {
-            cond: [[0.0; MATERIAL_COUNT]; MATERIAL_COUNT],
-            kind: [0; MATERIAL_COUNT],
-            by_code: [[0.0; CODE_MASK + 1]; MATERIAL_COUNT],
-            kind_by_code: [0; CODE_MASK + 1],
+            cond: [[0.0; CODE_MASK + 1]; MATERIAL_COUNT],
+            kind: [0; CODE_MASK + 1],
         };
+        h.kind[0] = 1;
+        for (m, p) in params.iter().enumerate().take(MATERIAL_COUNT) {
+            h.cond[m][0] = p.conductance_m2_s;
+        }
         for (m2, p2) in params.iter().enumerate().take(MATERIAL_COUNT) {
-            h.kind[m2] = if p2.film {
+            let code = m2 + 1;
+            h.kind[code] = if p2.film {
                 2
             } else if p2.porous {
                 3
@@ -537,18 +538,12 @@ impl Hops {
             };
             for (m, p) in params.iter().enumerate().take(MATERIAL_COUNT) {
                 let (g, g2) = (p.conductance_m2_s, p2.conductance_m2_s);
-                h.cond[m][m2] = match h.kind[m2] {
+                h.cond[m][code] = match h.kind[code] {
                     2 => g,
                     3 if g + g2 > 0.0 => 2.0 * g * g2 / (g + g2),
                     _ => 0.0,
                 };
             }
-        }
-        h.kind_by_code[0] = 1;
-        h.kind_by_code[1..=MATERIAL_COUNT].copy_from_slice(&h.kind);
-        for (m, p) in params.iter().enumerate().take(MATERIAL_COUNT) {
-            h.by_code[m][0] = p.conductance_m2_s;
-            h.by_code[m][1..=MATERIAL_COUNT].copy_from_slice(&h.cond[m]);
         }
         h
     }
@@ -1148,11 +1143,11 @@ fn resume<S: Soil>(
         // The cell's code is its voxel's material + 1 ([`cell_codes`]); the walk reads
         // materials from the codes it has loaded instead of the voxels'.
         let m = walk.code[c] as usize - 1;
-        // Conductance of each face neighbour (`Hops::by_code`): open (empty) g, film g,
+        // Conductance of each face neighbour (`Hops::cond`): open (empty) g, film g,
         // porous harmonic mean; none outside the lattice. The six are read without a branch
         // on what they hold, and a neighbour outside the lattice reads the cell itself.
         let (inside, nbs) = face_cells(walk, c);
-        let row = &walk.hops.by_code[m];
+        let row = &walk.hops.cond[m];
         let mut code = [0u8; 6];
         let mut cond = [0.0f64; 6];
         let mut total = 0.0;
@@ -1177,7 +1172,7 @@ fn resume<S: Soil>(
             return Next::Done(Fate::Alive);
         }
         let k = draw_direction(&cond, rng.uniform() * total);
-        let kind = walk.hops.kind_by_code[code[k] as usize & CODE_MASK];
+        let kind = walk.hops.kind[code[k] as usize & CODE_MASK];
         // The neighbour's material, where it has a voxel.
         let m2 = (code[k] as usize).wrapping_sub(1);
         match kind {
@@ -1358,8 +1353,8 @@ impl Marks {
     }
 }
 
-/// One roulette of a guessed walk: at voxel `v`, of material `m`, it drew `u`, absorbed or not, and whether
-/// that used the particle up.
+/// One roulette of a guessed walk: at voxel `v`, of material `m`, it drew `u`, absorbed or
+/// not, and whether that used the particle up.
 #[derive(Clone, Copy, Debug)]
 struct Soak {
     v: u32,
@@ -2291,9 +2286,6 @@ steps = 1
         assert_eq!(left, Some(1e-4));
     }
 
-    /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
-    /// it: same end, position, velocity, time left and substeps, over holes in the wall,
-    /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
     /// The loop the hop's draw replaced: the direction it takes for conductances `cond`.
     fn draw_by_loop(cond: &[f64; 6], mut u: f64) -> usize {
         let mut k = 0;
@@ -2347,6 +2339,9 @@ steps = 1
         assert!(drawn.iter().all(|&n| n > 10_000), "{drawn:?}");
     }
 
+    /// The lane-parallel flight gives every flier the bits the one-at-a-time flight gives
+    /// it: same end, position, velocity, time left and substeps, over holes in the wall,
+    /// fliers out of time or substeps, at rest, fast, and leaving the lattice on every side.
     #[test]
     fn lanes_fly_the_bits_of_the_single_flight() {
         #[cfg(target_arch = "x86_64")]
