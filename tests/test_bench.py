@@ -13,7 +13,7 @@ import pytest
 
 import deepweather as dw
 from deepweather import _core, peers
-from deepweather.bench import bench
+from deepweather.bench import bench, stage_divider_floors_ms
 
 
 def test_bench_scenario_is_bit_identical_on_one_and_two_threads():
@@ -131,12 +131,32 @@ def test_cli_bench_json_with_peers_and_bandwidth():
     out = json.loads(r.stdout)
     for k in ("steps_per_s", "median_step_ms", "p99_step_ms", "stage_ms", "particles_per_s", "spring_updates_per_s",
               "generate_s", "peak_rss_mb", "bytes_per_voxel", "voxels", "springs", "peers", "stage_floor_ms", "bandwidth",
-              "machine"):
+              "machine", "divider", "stage_divider_floor_ms"):
         assert k in out, k
+    d = out["divider"]
+    assert d["lanes"] in (1, 4, 8) and d["sqrt_ns_per_lane"] > 0 and d["div_ns_per_lane"] > 0
+    # The springs stage's compute floor is that of its counted work: the small wall's
+    # relaxation evaluates springs and updates voxels in the measured steps.
+    assert set(out["stage_divider_floor_ms"]) == {"springs"}
+    assert out["stage_divider_floor_ms"]["springs"] == pytest.approx(
+        stage_divider_floors_ms(out["counters"], out["steps"], d, out["threads"])["springs"]
+    ) and out["stage_divider_floor_ms"]["springs"] > 0
     assert out["machine"]["solver_isa"] in ("scalar", "sse2", "avx2", "avx512") and out["machine"]["cpu"]
     assert len(out["stage_ms"]) == 9
     assert {p["stage"] for p in out["peers"]} >= {"marching cubes", "continuum moisture step"}
     assert all(p["agree"] for p in out["peers"]), out["peers"]
+
+
+def test_divider_floor_counts_a_square_root_and_a_division_per_spring_and_four_per_update():
+    """The springs stage's compute floor: per spring evaluated a square root and a division,
+    per voxel update a square root and three divisions, at the times per lane given, spread
+    over the threads, per step; other counters and stages do not enter it."""
+    div = {"sqrt_ns_per_lane": 0.5, "div_ns_per_lane": 0.25, "lanes": 8}
+    delta = {"spring_updates": 4_000_000, "voxel_updates": 250_000, "hops": 10**9}
+    floors = stage_divider_floors_ms(delta, 2, div, 2)
+    # (4e6 · 0.75 + 2.5e5 · 1.25) ns over 2 steps and 2 threads.
+    assert floors == {"springs": pytest.approx((4e6 * 0.75 + 2.5e5 * 1.25) / 4 / 1e6)}
+    assert stage_divider_floors_ms({}, 1, div, 1) == {"springs": 0.0}
 
 
 def test_large_wall_preset_generates_coarsened():

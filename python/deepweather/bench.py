@@ -8,7 +8,10 @@ Rates come from the core's work counters (``Simulation.counters``), each given p
 its own stage's time (``*_per_s``: the kernel's rate) and per second of the whole step
 (``*_per_s_of_step``: what it means for the run). ``stage_floor_ms`` is each stage's
 memory-bandwidth floor: the bytes its active set touches per step (the byte model of
-``STAGE_BYTES`` over the counters, docs/PERFORMANCE.md) over a measured bandwidth.
+``STAGE_BYTES`` over the counters, docs/PERFORMANCE.md) over a measured bandwidth;
+``stage_divider_floor_ms`` the springs stage's compute floor: the square roots and divisions
+its counted work needs (``STAGE_DIVIDES``) at the measured throughput of the solver's vectors
+(``divider``), spread over the threads.
 """
 
 from __future__ import annotations
@@ -60,6 +63,36 @@ def bandwidth(threads: int | None = None, mib: int = 256, repeats: int = 5) -> d
     """STREAM-like memory bandwidth of this machine (copy, scale, add, triad over f64 arrays
     of ``mib`` MiB each, best of ``repeats``), GB/s, with ``threads`` workers."""
     return dict(_core.bandwidth(threads=threads or 0, mib=mib, repeats=repeats))
+
+
+def divider(iters: int = 2_000_000, repeats: int = 5) -> dict:
+    """Best time per lane of a square root and a division of the solver's vectors on one core
+    (the sweep's vector build, eight independent chains), ns: ``sqrt_ns_per_lane``,
+    ``div_ns_per_lane``, and ``lanes`` per vector."""
+    d = dict(_core.divider(iters=iters, repeats=repeats))
+    d["lanes"] = int(d["lanes"])
+    return d
+
+
+# The square roots and divisions each stage's counted work needs, (counter, square roots,
+# divisions) per count. Every spring the relaxation evaluates takes its length's square root
+# and its force over that length; every voxel update then divides the force by Σk (three
+# components) and takes the update's length (springs.rs, `Kernel::relax`). None can be left
+# out without changing the bits, and a core has one unit for both.
+STAGE_DIVIDES: dict[str, tuple[tuple[str, int, int], ...]] = {
+    "springs": (("spring_updates", 1, 1), ("voxel_updates", 1, 3)),
+}
+
+
+def stage_divider_floors_ms(delta: dict, steps: int, div: dict, threads: int) -> dict:
+    """Per-stage compute floor, ms per step: the square roots and divisions of ``STAGE_DIVIDES``
+    over the counters ``delta`` of ``steps`` steps, at ``div``'s times per lane
+    (:func:`divider`), on ``threads`` cores."""
+    out = {}
+    for s, model in STAGE_DIVIDES.items():
+        ns = sum(delta.get(c, 0) * (q * div["sqrt_ns_per_lane"] + d * div["div_ns_per_lane"]) for c, q, d in model)
+        out[s] = ns / max(steps, 1) / max(threads, 1) / 1e6
+    return out
 
 
 # The byte model of docs/PERFORMANCE.md: bytes each stage moves per unit of counted work,

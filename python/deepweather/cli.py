@@ -216,13 +216,14 @@ def bench(
     threads: Optional[int] = typer.Option(None, "--threads", min=0, help="Worker threads (0 = all cores)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     peers: bool = typer.Option(False, "--peers", help="Also time our connected components, marching cubes and continuum moisture step against cc3d, scikit-image and numpy on the same data."),
-    bandwidth: bool = typer.Option(False, "--bandwidth", help="Also measure the memory bandwidth (STREAM copy/triad) and each stage's bandwidth floor."),
+    bandwidth: bool = typer.Option(False, "--bandwidth", help="Also measure the memory bandwidth (STREAM copy/triad) and each stage's bandwidth floor, and the solver vectors' square root and division (the springs stage's compute floor)."),
     set_: Optional[List[str]] = SetOpt,
 ):
     """Time a fixed scenario (rust growth, cracking, falls) stage by stage."""
     from deepweather.bench import bandwidth as measure_bandwidth
     from deepweather.bench import bench as run_bench
-    from deepweather.bench import stage_floors_ms
+    from deepweather.bench import divider as measure_divider
+    from deepweather.bench import stage_divider_floors_ms, stage_floors_ms
 
     sc = load_scene(scene, set_)
     r = run_bench(sc, steps=steps, threads=threads)
@@ -231,6 +232,8 @@ def bench(
         bw = measure_bandwidth(threads)
         r["bandwidth"] = bw
         r["stage_floor_ms"] = stage_floors_ms(r["counters"], r["steps"], bw["triad_gb_s"], r["bytes_per_voxel"] * r["voxels"])
+        r["divider"] = measure_divider()
+        r["stage_divider_floor_ms"] = stage_divider_floors_ms(r["counters"], r["steps"], r["divider"], r["threads"])
     if peers:
         from deepweather.peers import peers as run_peers
 
@@ -241,14 +244,16 @@ def bench(
     t = Table(title=f"{r['scene']}: {r['voxels']:,} voxels, {r['springs']:,} springs, {r['threads']} threads, {r['steps']} steps")
     t.add_column("measure")
     t.add_column("value", justify="right")
-    t.add_column("floor", justify="right")
+    t.add_column("memory floor", justify="right")
+    t.add_column("divider floor", justify="right")
     fmt = lambda v, f: "–" if v is None else format(v, f)
     floors = r.get("stage_floor_ms", {})
+    div_floors = r.get("stage_divider_floor_ms", {})
     t.add_row("steps/s", fmt(r["steps_per_s"], ",.1f"), "")
     t.add_row("median step", fmt(r["median_step_ms"], ".2f") + " ms", "")
     t.add_row("p99 step", fmt(r["p99_step_ms"], ".2f") + " ms", "")
     for s, ms in r["stage_ms"].items():
-        t.add_row(f"  {s}", f"{ms:.3f} ms", f"{floors[s]:.3f} ms" if s in floors else "")
+        t.add_row(f"  {s}", f"{ms:.3f} ms", f"{floors[s]:.3f} ms" if s in floors else "", f"{div_floors[s]:.3f} ms" if s in div_floors else "")
     t.add_row("particles/s (water stage)", fmt(r["particles_per_s"], ",.0f"), "")
     t.add_row("particles/s (whole step)", fmt(r["particles_per_s_of_step"], ",.0f"), "")
     t.add_row("spring updates/s (springs stage)", fmt(r["spring_updates_per_s"], ",.3g"), "")
@@ -259,6 +264,8 @@ def bench(
     t.add_row("machine (solver build)", f"{r['machine']['cpu']} ({r['machine']['solver_isa']})", "")
     if bw:
         t.add_row("bandwidth (triad / copy)", f"{bw['triad_gb_s']:.1f} / {bw['copy_gb_s']:.1f} GB/s", "")
+        d = r["divider"]
+        t.add_row(f"square root / division ({d['lanes']} lanes)", f"{d['sqrt_ns_per_lane']:.3f} / {d['div_ns_per_lane']:.3f} ns a lane", "")
     out_console.print(t)
     if peers:
         p = Table(title="peers (same run, same data): ratio = peer time / our time")

@@ -37,6 +37,7 @@ pub mod components;
 pub mod connectivity;
 pub mod cracks;
 pub mod digest;
+pub mod divider;
 pub mod error;
 pub mod expansion;
 pub mod fall_dynamics;

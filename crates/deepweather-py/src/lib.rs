@@ -26,6 +26,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulation::neighbour_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(simulation::solver_isa, m)?)?;
     m.add_function(wrap_pyfunction!(bandwidth::bandwidth, m)?)?;
+    m.add_function(wrap_pyfunction!(bandwidth::divider, m)?)?;
     m.add_function(wrap_pyfunction!(components::connected_components, m)?)?;
     m.add_function(wrap_pyfunction!(marching_cubes::marching_cubes, m)?)?;
     m.add_function(wrap_pyfunction!(smoothing::taubin, m)?)?;
