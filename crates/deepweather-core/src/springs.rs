@@ -564,9 +564,22 @@ impl Stiffness {
 /// Rebuilds the per-voxel keys (in parallel); `rigid` says which pieces rigid bricks are.
 /// Returns whether some piece id is too large for the key, in which case piece equality is
 /// checked on the piece array itself.
-fn build_keys(voxels: &VoxelSet, rigid: &crate::rigid::RigidSet, key: &mut Vec<u32>) -> bool {
+fn build_keys(
+    voxels: &VoxelSet,
+    rigid: &crate::rigid::RigidSet,
+    isa: Isa,
+    key: &mut Vec<u32>,
+) -> bool {
     const CHUNK: usize = 4096;
     key.resize(voxels.len(), 0);
+    // Without rigid bricks (their rule is off by default) no voxel looks its piece up, and
+    // the loop is compiled a second time with AVX2 where the sweep's build (`isa`) is AVX2
+    // or wider (eight keys a vector); the same keys either way.
+    let bricks = rigid.index_of_piece.iter().any(|&i| i > 0);
+    #[cfg(target_arch = "x86_64")]
+    let avx2 = !bricks && isa >= Isa::Avx2;
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = isa;
     // Over the arrays' chunks side by side, without an index per voxel (no bounds checks).
     key.par_chunks_mut(CHUNK)
         .zip(voxels.flags.par_chunks(CHUNK))
@@ -574,33 +587,56 @@ fn build_keys(voxels: &VoxelSet, rigid: &crate::rigid::RigidSet, key: &mut Vec<u
         .zip(voxels.material.par_chunks(CHUNK))
         .zip(voxels.energy.par_chunks(CHUNK))
         .map(|((((key, flags), piece), material), energy)| {
-            let mut wide = false;
-            for ((((kv, &f), &p), &m), &e) in key
-                .iter_mut()
-                .zip(flags)
-                .zip(piece)
-                .zip(material)
-                .zip(energy)
-            {
-                wide |= p > KEY_PIECE_MAX;
-                *kv = mech_of(m, e) as u32
-                    | if f & FROST_DAMAGED != 0 { KEY_FROST } else { 0 }
-                    | if f & FALLEN != 0 { KEY_GONE } else { 0 }
-                    | if f & (FIXED | FALLEN) != 0 {
-                        KEY_STILL
-                    } else {
-                        0
-                    }
-                    | if rigid.brick_of_piece(p).is_some() {
-                        KEY_RIGID
-                    } else {
-                        0
-                    }
-                    | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT;
+            let arrays = (key, flags, piece, material, energy);
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: the CPU has AVX2 (`Isa::detect`).
+                return unsafe { keys_avx2(arrays) };
             }
-            wide
+            if bricks {
+                keys_of(arrays, |p| rigid.brick_of_piece(p).is_some())
+            } else {
+                keys_of(arrays, |_| false)
+            }
         })
         .reduce(|| false, |a, b| a | b)
+}
+
+/// The key arrays of [`build_keys`]: keys out; flags, pieces, materials and energies in.
+type KeyArrays<'a> = (&'a mut [u32], &'a [u8], &'a [u32], &'a [u8], &'a [f32]);
+
+/// [`build_keys`] over one chunk, pieces of rigid bricks told by `rigid`; whether a piece id
+/// does not fit the key.
+#[inline(always)]
+fn keys_of((key, flags, piece, material, energy): KeyArrays, rigid: impl Fn(u32) -> bool) -> bool {
+    let mut wide = false;
+    for ((((kv, &f), &p), &m), &e) in key
+        .iter_mut()
+        .zip(flags)
+        .zip(piece)
+        .zip(material)
+        .zip(energy)
+    {
+        wide |= p > KEY_PIECE_MAX;
+        *kv = mech_of(m, e) as u32
+            | if f & FROST_DAMAGED != 0 { KEY_FROST } else { 0 }
+            | if f & FALLEN != 0 { KEY_GONE } else { 0 }
+            | if f & (FIXED | FALLEN) != 0 {
+                KEY_STILL
+            } else {
+                0
+            }
+            | if rigid(p) { KEY_RIGID } else { 0 }
+            | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT;
+    }
+    wide
+}
+
+/// [`keys_of`] without rigid bricks, compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn keys_avx2(arrays: KeyArrays) -> bool {
+    keys_of(arrays, |_| false)
 }
 
 /// A raw pointer shared by the workers of the passes of one sweep, one pass per parity colour
@@ -1810,7 +1846,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // The keys are read only by the sweeps, so a step with nothing to relax (most steps of a
     // run: rain soaking in) skips their pass over every voxel.
     let mut key = std::mem::take(&mut solver.key);
-    let wide_pieces = !active.is_empty() && build_keys(voxels, rigid, &mut key);
+    let wide_pieces = !active.is_empty() && build_keys(voxels, rigid, isa, &mut key);
     let mut cache = std::mem::take(&mut solver.cache);
     cache.begin(grid.len());
 
@@ -2036,6 +2072,91 @@ mod tests {
     /// direction of a cell being updated, for no cell, one cell (at a face, an edge, a
     /// corner and inside the block), whole blocks and random sets; and the list it reads
     /// them by holds their local indices.
+    /// The keys' loop compiled with AVX2 gives the keys of the baseline build, and both give
+    /// the key's bits: the mechanical material (rust that still holds iron's energy counts
+    /// as iron), frost damage, gone and still, the piece's low bits; and both tell a piece id
+    /// too wide for the key. Over every flag combination, the materials around rust, energies
+    /// of both signs, zero and NaN, and piece ids on both sides of the key's limit.
+    #[test]
+    fn the_keys_of_every_build_agree() {
+        let n = 4096 + 37;
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            s = crate::rng::mix64(s);
+            s
+        };
+        let flags: Vec<u8> = (0..n).map(|i| (i % 32) as u8).collect();
+        let material: Vec<u8> = (0..n)
+            .map(|_| (next() % MATERIAL_COUNT as u64) as u8)
+            .collect();
+        let energy: Vec<f32> = (0..n)
+            .map(|i| [1.5, -2.0, 0.0, -0.0, f32::NAN][i % 5])
+            .collect();
+        let mut piece: Vec<u32> = (0..n).map(|_| (next() % 5000) as u32).collect();
+        piece[n - 1] = KEY_PIECE_MAX + 3;
+        let want: Vec<u32> = (0..n)
+            .map(|i| {
+                let (f, m, e, p) = (flags[i], material[i], energy[i], piece[i]);
+                let mech = if m == MaterialId::Rust as u8 && e > 0.0 {
+                    MaterialId::Iron as u32
+                } else {
+                    m as u32
+                };
+                let bit = |on: bool, b: u32| if on { b } else { 0 };
+                mech | bit(f & FROST_DAMAGED != 0, KEY_FROST)
+                    | bit(f & FALLEN != 0, KEY_GONE)
+                    | bit(f & (FIXED | FALLEN) != 0, KEY_STILL)
+                    | (p & KEY_PIECE_MAX) << KEY_PIECE_SHIFT
+            })
+            .collect();
+        for len in [n, n - 1] {
+            let mut key = vec![0u32; len];
+            let arrays = (
+                &mut key[..],
+                &flags[..len],
+                &piece[..len],
+                &material[..len],
+                &energy[..len],
+            );
+            assert_eq!(
+                keys_of(arrays, |_| false),
+                len == n,
+                "a piece too wide for the key"
+            );
+            assert_eq!(key, want[..len]);
+            #[cfg(target_arch = "x86_64")]
+            if Isa::detect() >= Isa::Avx2 {
+                let mut key2 = vec![0u32; len];
+                let arrays = (
+                    &mut key2[..],
+                    &flags[..len],
+                    &piece[..len],
+                    &material[..len],
+                    &energy[..len],
+                );
+                // SAFETY: the CPU has AVX2.
+                assert_eq!(unsafe { keys_avx2(arrays) }, len == n);
+                assert_eq!(key2, key, "the AVX2 build");
+            }
+            // A rigid brick's pieces get the rigid bit, the others are as without.
+            let mut key3 = vec![0u32; len];
+            let arrays = (
+                &mut key3[..],
+                &flags[..len],
+                &piece[..len],
+                &material[..len],
+                &energy[..len],
+            );
+            keys_of(arrays, |p| p % 7 == 3);
+            for i in 0..len {
+                assert_eq!(
+                    key3[i],
+                    key[i] | if piece[i] % 7 == 3 { KEY_RIGID } else { 0 }
+                );
+            }
+        }
+    }
+
     #[test]
     fn the_halo_read_is_the_neighbours_of_the_updated_cells() {
         let brute = |updated: &CellMask| {
