@@ -87,7 +87,8 @@ STAGE_DIVIDES: dict[str, tuple[tuple[str, int, int], ...]] = {
 def stage_divider_floors_ms(delta: dict, steps: int, div: dict, threads: int) -> dict:
     """Per-stage compute floor, ms per step: the square roots and divisions of ``STAGE_DIVIDES``
     over the counters ``delta`` of ``steps`` steps, at ``div``'s times per lane
-    (:func:`divider`), on ``threads`` cores."""
+    (:func:`divider`), on ``threads`` cores (one thread per core: SMT siblings would share
+    a divider)."""
     out = {}
     for s, model in STAGE_DIVIDES.items():
         ns = sum(delta.get(c, 0) * (q * div["sqrt_ns_per_lane"] + d * div["div_ns_per_lane"]) for c, q, d in model)

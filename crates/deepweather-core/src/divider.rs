@@ -22,15 +22,24 @@ pub struct Divider {
     pub isa: Isa,
 }
 
-/// Independent chains per measurement: more than the unit's latency over its throughput, so
-/// that the unit, not a chain, is what waits.
+/// Independent chains per measurement, kept in registers: more than the unit's latency over
+/// its throughput (~3 for the square root and ~4 for the division on Zen 3), so that the
+/// unit, not a chain, is what waits.
 const CHAINS: usize = 8;
 
-/// Measures `iters` rounds of [`CHAINS`] square roots and of as many divisions with the
-/// vectors of `isa` (narrowed to what the CPU has), best of `repeats`.
+/// Rounds per run at most (the chains stay normal numbers for any count; this bounds the
+/// time).
+const MAX_ITERS: usize = 1 << 26;
+
+/// Measures `iters` rounds (at most [`MAX_ITERS`], rounded up to even) of [`CHAINS`] square
+/// roots and of as many divisions with the vectors of `isa` (narrowed to what the CPU has),
+/// best of `repeats`. The square roots run from lengths of 0.01–0.08 towards 1, the
+/// divisions divide by 1 + 10⁻⁶ and by 1 − 10⁻⁶ in turn, so every operand stays a normal
+/// number (a CPU whose unit is faster on some operands, as older ones were on 1.0, would
+/// show that).
 pub fn measure(isa: Isa, iters: usize, repeats: usize) -> Divider {
     let isa = isa.min(Isa::detect());
-    let iters = iters.max(1);
+    let iters = iters.clamp(2, MAX_ITERS).next_multiple_of(2);
     let mut best = (f64::INFINITY, f64::INFINITY);
     let mut lanes = 1;
     for _ in 0..repeats.max(1) {
@@ -62,31 +71,32 @@ fn run(isa: Isa, iters: usize) -> (f64, f64, usize) {
         }
         #[inline(always)]
         unsafe fn chains<V: Simd>(iters: usize) -> (f64, f64, usize) {
-            // Values a spring's length and force take (metres, newtons), kept finite and
-            // normal: a square root converges to 1, a division by a number just above 1
-            // shrinks slowly.
-            let mut a = [V::splat(0.01); CHAINS];
-            for (i, x) in a.iter_mut().enumerate() {
-                *x = V::splat(0.01 * (i + 1) as f32);
-            }
+            // The chains are opaque to the compiler after the clock is read and read before
+            // it is read again (so the loop stays between the two), and stay in registers in
+            // between (a store and reload per round would add to each chain's latency).
+            let mut a: [V; CHAINS] = std::array::from_fn(|i| V::splat(0.01 * (i + 1) as f32));
             let t0 = Instant::now();
+            a = std::hint::black_box(a);
             for _ in 0..iters {
                 for x in &mut a {
                     *x = x.sqrt();
                 }
-                std::hint::black_box(&mut a);
             }
+            std::hint::black_box(&a);
             let t_sqrt = t0.elapsed().as_secs_f64();
-            let b = V::splat(1.000_001);
+            let (up, down) = (V::splat(1.000_001), V::splat(0.999_999));
             let t0 = Instant::now();
-            for _ in 0..iters {
+            a = std::hint::black_box(a);
+            for _ in 0..iters / 2 {
                 for x in &mut a {
-                    *x = x.div(b);
+                    *x = x.div(up);
                 }
-                std::hint::black_box(&mut a);
+                for x in &mut a {
+                    *x = x.div(down);
+                }
             }
-            let t_div = t0.elapsed().as_secs_f64();
-            (t_sqrt, t_div, 4 * V::ROWS)
+            std::hint::black_box(&a);
+            (t_sqrt, t0.elapsed().as_secs_f64(), 4 * V::ROWS)
         }
         // SAFETY: each build runs only where the CPU has its features (`Isa::detect`).
         unsafe {
@@ -102,20 +112,25 @@ fn run(isa: Isa, iters: usize) -> (f64, f64, usize) {
         let _ = isa;
         let mut a: [f32; CHAINS] = std::array::from_fn(|i| 0.01 * (i + 1) as f32);
         let t0 = Instant::now();
+        a = std::hint::black_box(a);
         for _ in 0..iters {
             for x in &mut a {
                 *x = x.sqrt();
             }
-            std::hint::black_box(&mut a);
         }
+        std::hint::black_box(&a);
         let t_sqrt = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
-        for _ in 0..iters {
+        a = std::hint::black_box(a);
+        for _ in 0..iters / 2 {
             for x in &mut a {
                 *x /= 1.000_001;
             }
-            std::hint::black_box(&mut a);
+            for x in &mut a {
+                *x /= 0.999_999;
+            }
         }
+        std::hint::black_box(&a);
         (t_sqrt, t0.elapsed().as_secs_f64(), 1)
     }
 }

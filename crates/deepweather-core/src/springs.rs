@@ -571,6 +571,7 @@ fn build_keys(
     key: &mut Vec<u32>,
 ) -> bool {
     const CHUNK: usize = 4096;
+    debug_assert!(isa <= Isa::detect(), "{isa:?} on a CPU without it");
     key.resize(voxels.len(), 0);
     // Without rigid bricks (their rule is off by default) no voxel looks its piece up, and
     // the loop is compiled a second time with AVX2 where the sweep's build (`isa`) is AVX2
@@ -2068,10 +2069,6 @@ pub fn kinetic_energy_j(state: &State, materials: &MaterialTable) -> f64 {
 mod tests {
     use super::*;
 
-    /// The halo cells a refresh re-reads are exactly the halo cells within one lattice
-    /// direction of a cell being updated, for no cell, one cell (at a face, an edge, a
-    /// corner and inside the block), whole blocks and random sets; and the list it reads
-    /// them by holds their local indices.
     /// The keys' loop compiled with AVX2 gives the keys of the baseline build, and both give
     /// the key's bits: the mechanical material (rust that still holds iron's energy counts
     /// as iron), frost damage, gone and still, the piece's low bits; and both tell a piece id
@@ -2157,6 +2154,49 @@ mod tests {
         }
     }
 
+    /// The keys of a state are those of the baseline loop with the rigid bricks' lookup, with
+    /// and without rigid bricks and in every vector build the CPU has: a piece whose entry in
+    /// the bricks' table is set gets the rigid bit, and only then.
+    #[test]
+    fn the_keys_of_a_state_are_those_of_its_rigid_bricks() {
+        let scene = crate::Scene::from_toml_str(crate::preset("small-wall").unwrap(), &[]).unwrap();
+        let voxels = crate::Simulation::new(scene, 0).unwrap().state.voxels;
+        let max_piece = voxels.piece.iter().copied().max().unwrap() as usize;
+        assert!(max_piece >= 2, "the small wall has bricks");
+        let mut rigid = crate::rigid::RigidSet::default();
+        for bricks in [vec![], vec![1], vec![1, max_piece]] {
+            rigid.index_of_piece = vec![0; max_piece + 1];
+            for (i, &p) in bricks.iter().enumerate() {
+                rigid.index_of_piece[p] = i as u32 + 1;
+            }
+            let mut want = vec![0u32; voxels.len()];
+            let arrays = (
+                &mut want[..],
+                &voxels.flags[..],
+                &voxels.piece[..],
+                &voxels.material[..],
+                &voxels.energy[..],
+            );
+            let wide = keys_of(arrays, |p| rigid.brick_of_piece(p).is_some());
+            let rigid_keys = want.iter().filter(|&&k| k & KEY_RIGID != 0).count();
+            let in_bricks = voxels
+                .piece
+                .iter()
+                .filter(|&&p| bricks.contains(&(p as usize)))
+                .count();
+            assert_eq!(rigid_keys, in_bricks, "bricks {bricks:?}");
+            for isa in Isa::ALL.into_iter().filter(|&i| i <= Isa::detect()) {
+                let mut key = Vec::new();
+                assert_eq!(build_keys(&voxels, &rigid, isa, &mut key), wide);
+                assert_eq!(key, want, "bricks {bricks:?}, the {isa:?} build");
+            }
+        }
+    }
+
+    /// The halo cells a refresh re-reads are exactly the halo cells within one lattice
+    /// direction of a cell being updated, for no cell, one cell (at a face, an edge, a
+    /// corner and inside the block), whole blocks and random sets; and the list it reads
+    /// them by holds their local indices.
     #[test]
     fn the_halo_read_is_the_neighbours_of_the_updated_cells() {
         let brute = |updated: &CellMask| {
