@@ -71,32 +71,14 @@ fn run(isa: Isa, iters: usize) -> (f64, f64, usize) {
         }
         #[inline(always)]
         unsafe fn chains<V: Simd>(iters: usize) -> (f64, f64, usize) {
-            // The chains are opaque to the compiler after the clock is read and read before
-            // it is read again (so the loop stays between the two), and stay in registers in
-            // between (a store and reload per round would add to each chain's latency).
-            let mut a: [V; CHAINS] = std::array::from_fn(|i| V::splat(0.01 * (i + 1) as f32));
-            let t0 = Instant::now();
-            a = std::hint::black_box(a);
-            for _ in 0..iters {
-                for x in &mut a {
-                    *x = x.sqrt();
-                }
-            }
-            std::hint::black_box(&a);
-            let t_sqrt = t0.elapsed().as_secs_f64();
-            let (up, down) = (V::splat(1.000_001), V::splat(0.999_999));
-            let t0 = Instant::now();
-            a = std::hint::black_box(a);
-            for _ in 0..iters / 2 {
-                for x in &mut a {
-                    *x = x.div(up);
-                }
-                for x in &mut a {
-                    *x = x.div(down);
-                }
-            }
-            std::hint::black_box(&a);
-            (t_sqrt, t0.elapsed().as_secs_f64(), 4 * V::ROWS)
+            // SAFETY: the caller runs where the CPU has V's features.
+            let (s, d) = time_chains(
+                |x| unsafe { V::splat(x) },
+                |x| unsafe { x.sqrt() },
+                |x, y| unsafe { x.div(y) },
+                iters,
+            );
+            (s, d, 4 * V::ROWS)
         }
         // SAFETY: each build runs only where the CPU has its features (`Isa::detect`).
         unsafe {
@@ -110,29 +92,46 @@ fn run(isa: Isa, iters: usize) -> (f64, f64, usize) {
     #[cfg(not(target_arch = "x86_64"))]
     {
         let _ = isa;
-        let mut a: [f32; CHAINS] = std::array::from_fn(|i| 0.01 * (i + 1) as f32);
-        let t0 = Instant::now();
-        a = std::hint::black_box(a);
-        for _ in 0..iters {
-            for x in &mut a {
-                *x = x.sqrt();
-            }
-        }
-        std::hint::black_box(&a);
-        let t_sqrt = t0.elapsed().as_secs_f64();
-        let t0 = Instant::now();
-        a = std::hint::black_box(a);
-        for _ in 0..iters / 2 {
-            for x in &mut a {
-                *x /= 1.000_001;
-            }
-            for x in &mut a {
-                *x /= 0.999_999;
-            }
-        }
-        std::hint::black_box(&a);
-        (t_sqrt, t0.elapsed().as_secs_f64(), 1)
+        let (s, d) = time_chains(|x| x, f32::sqrt, |x, y| x / y, iters);
+        (s, d, 1)
     }
+}
+
+/// Seconds for `iters` rounds of [`CHAINS`] square roots, then for as many rounds of
+/// divisions, on values of type `T` (`splat` makes one from an `f32`).
+#[inline(always)]
+fn time_chains<T: Copy>(
+    splat: impl Fn(f32) -> T,
+    sqrt: impl Fn(T) -> T,
+    div: impl Fn(T, T) -> T,
+    iters: usize,
+) -> (f64, f64) {
+    // The chains are opaque to the compiler after the clock is read and read before it is
+    // read again (so the loop stays between the two), and stay in registers in between (a
+    // store and reload per round would add to each chain's latency).
+    let mut a: [T; CHAINS] = std::array::from_fn(|i| splat(0.01 * (i + 1) as f32));
+    let t0 = Instant::now();
+    a = std::hint::black_box(a);
+    for _ in 0..iters {
+        for x in &mut a {
+            *x = sqrt(*x);
+        }
+    }
+    std::hint::black_box(&a);
+    let t_sqrt = t0.elapsed().as_secs_f64();
+    let (up, down) = (splat(1.000_001), splat(0.999_999));
+    let t0 = Instant::now();
+    a = std::hint::black_box(a);
+    for _ in 0..iters / 2 {
+        for x in &mut a {
+            *x = div(*x, up);
+        }
+        for x in &mut a {
+            *x = div(*x, down);
+        }
+    }
+    std::hint::black_box(&a);
+    (t_sqrt, t0.elapsed().as_secs_f64())
 }
 
 #[cfg(test)]

@@ -2107,44 +2107,32 @@ mod tests {
             })
             .collect();
         for len in [n, n - 1] {
-            let mut key = vec![0u32; len];
-            let arrays = (
-                &mut key[..],
-                &flags[..len],
-                &piece[..len],
-                &material[..len],
-                &energy[..len],
-            );
-            assert_eq!(
-                keys_of(arrays, |_| false),
-                len == n,
-                "a piece too wide for the key"
-            );
-            assert_eq!(key, want[..len]);
-            #[cfg(target_arch = "x86_64")]
-            if Isa::detect() >= Isa::Avx2 {
-                let mut key2 = vec![0u32; len];
+            // The keys of the first `len` voxels by one build, and whether it told a piece
+            // too wide for the key.
+            let keys_by = |build: &dyn Fn(KeyArrays) -> bool| {
+                let mut key = vec![0u32; len];
                 let arrays = (
-                    &mut key2[..],
+                    &mut key[..],
                     &flags[..len],
                     &piece[..len],
                     &material[..len],
                     &energy[..len],
                 );
+                let wide = build(arrays);
+                (key, wide)
+            };
+            let (key, wide) = keys_by(&|a| keys_of(a, |_| false));
+            assert_eq!(wide, len == n, "a piece too wide for the key");
+            assert_eq!(key, want[..len]);
+            #[cfg(target_arch = "x86_64")]
+            if Isa::detect() >= Isa::Avx2 {
                 // SAFETY: the CPU has AVX2.
-                assert_eq!(unsafe { keys_avx2(arrays) }, len == n);
+                let (key2, wide2) = keys_by(&|a| unsafe { keys_avx2(a) });
+                assert_eq!(wide2, len == n);
                 assert_eq!(key2, key, "the AVX2 build");
             }
             // A rigid brick's pieces get the rigid bit, the others are as without.
-            let mut key3 = vec![0u32; len];
-            let arrays = (
-                &mut key3[..],
-                &flags[..len],
-                &piece[..len],
-                &material[..len],
-                &energy[..len],
-            );
-            keys_of(arrays, |p| p % 7 == 3);
+            let (key3, _) = keys_by(&|a| keys_of(a, |p| p % 7 == 3));
             for i in 0..len {
                 assert_eq!(
                     key3[i],
