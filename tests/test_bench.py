@@ -13,7 +13,8 @@ import pytest
 
 import deepweather as dw
 from deepweather import _core, peers
-from deepweather.bench import bench, stage_divider_floors_ms
+from deepweather.bench import bench, prepare, stage_divider_floors_ms, wet_limit_x
+from deepweather.simulation import MATERIALS
 
 
 def test_bench_scenario_is_bit_identical_on_one_and_two_threads():
@@ -25,6 +26,32 @@ def test_bench_scenario_is_bit_identical_on_one_and_two_threads():
     assert (one["threads"], two["threads"]) == (1, 2)
     assert one["digest"] == two["digest"]
     assert one["counters"] == two["counters"]
+
+
+def test_the_wet_fraction_holds_only_that_part_of_the_iron_wet():
+    """`--wet F` saturates the iron only below the x that takes the fraction F of its extent,
+    and leaves the rest as the water stage made it; less rust then grows and moves, so the
+    solver updates fewer voxels than in the whole scenario. F = 1 is the fixed scenario."""
+    sim = dw.Simulation(dw.presets.load("small-wall"))
+    iron = sim.materials == MATERIALS.index("iron")
+    x = sim.positions[iron, 0]
+    assert wet_limit_x(sim, 1.0) is None
+    limit = wet_limit_x(sim, 0.5)
+    assert limit == pytest.approx(x.min() + 0.5 * (x.max() - x.min()))
+    before = sim.saturation[iron]
+    prepare(sim, limit)
+    after = sim.saturation[iron]
+    below = x < limit
+    assert below.any() and (~below).any()
+    assert np.all(after[below] == 1.0)
+    assert np.array_equal(after[~below], before[~below]) and np.all(after[~below] < 1.0)
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match=r"wet = .* outside the allowed range \(0, 1\]"):
+            wet_limit_x(sim, bad)
+    whole = bench(dw.presets.load("small-wall"), steps=3, warmup=2)
+    part = bench(dw.presets.load("small-wall"), steps=3, warmup=2, wet=0.3)
+    assert (whole["wet"], part["wet"]) == (1.0, 0.3)
+    assert 0 < part["counters"]["voxel_updates"] < whole["counters"]["voxel_updates"]
 
 
 def test_counters_count_the_work_of_each_step():

@@ -49,14 +49,31 @@ def machine() -> dict:
     return {"cpu": cpu, "solver_isa": _core.solver_isa()}
 
 
-def prepare(sim: Simulation) -> None:
+def prepare(sim: Simulation, below_x: float | None = None) -> None:
     """Keeps the iron, its rust and the space inside pipes saturated, so rust keeps growing
-    and the mechanics have work to do (called before each step, outside the timing)."""
+    and the mechanics have work to do (called before each step, outside the timing); with
+    ``below_x`` (m), only those voxels whose position lies below that x."""
     s = sim.saturation.copy()
     m = sim.materials
     wet = (m == MATERIALS.index("iron")) | (m == MATERIALS.index("rust")) | (m == MATERIALS.index("space"))
+    if below_x is not None:
+        wet &= sim.positions[:, 0] < below_x
     s[wet] = 1.0
     sim._core.set_saturation(s)
+
+
+def wet_limit_x(sim: Simulation, wet: float) -> float | None:
+    """The x (m) below which :func:`prepare` holds the iron wet for the fraction ``wet`` of
+    the iron's extent in x (None: all of it). The scenario's knob for how much moves per
+    step: the pipes of the presets run along x, so rust grows along ``wet`` of their length."""
+    if not 0.0 < wet <= 1.0:
+        raise ValueError(f"bench: wet = {wet} is outside the allowed range (0, 1] (the fraction of the iron's length in x held wet)")
+    if wet == 1.0:
+        return None
+    x = sim.positions[sim.materials == MATERIALS.index("iron"), 0]
+    if x.size == 0:
+        return None
+    return float(x.min() + wet * (x.max() - x.min()))
 
 
 def bandwidth(threads: int | None = None, mib: int = 256, repeats: int = 5) -> dict:
@@ -131,20 +148,22 @@ def stage_floors_ms(delta: dict, steps: int, bw_gb_s: float, full_pass_bytes: fl
     return out
 
 
-def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5) -> dict:
-    """Times ``steps`` steps of ``scene`` after ``warmup`` steps; see the module doc."""
+def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: int = 5, wet: float = 1.0) -> dict:
+    """Times ``steps`` steps of ``scene`` after ``warmup`` steps, its iron held wet along the
+    fraction ``wet`` of its length (:func:`wet_limit_x`); see the module doc."""
     t0 = time.perf_counter()
     sim = Simulation(scene, threads=threads)
     generate_s = time.perf_counter() - t0
+    below_x = wet_limit_x(sim, wet)
     for _ in range(warmup):
-        prepare(sim)
+        prepare(sim, below_x)
         sim.step(1)
     counters0 = sim._core.counters()
     stage0 = sim.stage_seconds()
     step_ms = []
     per_stage = {s: [] for s in STAGES}
     for _ in range(steps):
-        prepare(sim)
+        prepare(sim, below_x)
         t = time.perf_counter()
         sim.step(1)
         step_ms.append((time.perf_counter() - t) * 1000.0)
@@ -167,6 +186,7 @@ def bench(scene: Scene, steps: int = 200, threads: int | None = None, warmup: in
         "voxels": sim.voxel_count,
         "springs": sim.spring_count,
         "steps": steps,
+        "wet": wet,
         "steps_per_s": steps / total_s if total_s > 0 else None,
         "median_step_ms": float(np.median(step_ms)),
         "p99_step_ms": float(np.percentile(step_ms, 99)),

@@ -217,6 +217,7 @@ def bench(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     peers: bool = typer.Option(False, "--peers", help="Also time our connected components, marching cubes and continuum moisture step against cc3d, scikit-image and numpy on the same data."),
     bandwidth: bool = typer.Option(False, "--bandwidth", help="Also measure the memory bandwidth (STREAM copy/triad) and each stage's bandwidth floor, and the solver vectors' square root and division (the springs stage's compute floor)."),
+    wet: float = typer.Option(1.0, "--wet", min=0.0, max=1.0, help="Fraction of the iron's length (in x) held wet, in (0, 1]: how much rust grows and moves per step (1, the default, is the fixed scenario)."),
     set_: Optional[List[str]] = SetOpt,
 ):
     """Time a fixed scenario (rust growth, cracking, falls) stage by stage."""
@@ -225,8 +226,10 @@ def bench(
     from deepweather.bench import divider as measure_divider
     from deepweather.bench import stage_divider_floors_ms, stage_floors_ms
 
+    if not 0.0 < wet <= 1.0:
+        fail(f"--wet {wet}: outside the allowed range (0, 1] (the fraction of the iron's length in x held wet)")
     sc = load_scene(scene, set_)
-    r = run_bench(sc, steps=steps, threads=threads)
+    r = run_bench(sc, steps=steps, threads=threads, wet=wet)
     bw = None
     if bandwidth:  # after the bench, so that its arrays do not count in peak_rss_mb
         bw = measure_bandwidth(threads)
