@@ -196,11 +196,15 @@ pub struct MoistureState {
     /// The voxels whose material, `FALLEN` flag or cell occupancy changed since the water
     /// stage last updated `cell_code`: every stage that changes one pushes the voxel here
     /// (reactions, growth, falling). A state changed from outside the stages before its
-    /// first step needs nothing: the first update builds every code.
+    /// first step needs nothing: the first update builds every code. The landing planes
+    /// ([`refresh_geometry`]) read it too: only the logged voxels' columns can change.
     #[serde(skip)]
     pub code_log: Vec<u32>,
+    /// Per face column: the plane of its frontmost voxel in the wall (`u32::MAX`: none, or
+    /// no rain weight), as of the last geometry change ([`refresh_geometry`]).
     #[serde(skip)]
     landing: Vec<u32>,
+    /// The exposed porous voxels in the wall, in index order, as of the last geometry change.
     #[serde(skip)]
     exposed: Vec<u32>,
     #[serde(skip)]
@@ -414,7 +418,38 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     }
 }
 
-/// Rebuilds the exposed-voxel list and the continuum landing cells when the geometry changed.
+/// Voxels per task of the exposed voxels' scan ([`refresh_geometry`]).
+const EXPOSED_CHUNK: usize = 1 << 16;
+
+/// The exposed (`EXPOSED`, not `FALLEN`) voxels of a porous material among `flags` and
+/// `material`, the voxels from `base` on, in index order. Eight flags are tested at once,
+/// so that the runs of voxels inside the wall cost a load and a test per eight.
+fn exposed_in(flags: &[u8], material: &[u8], porous: &[bool; 256], base: usize) -> Vec<u32> {
+    let mut out = Vec::new();
+    let mut take = |i: usize| {
+        if flags[i] & (EXPOSED | FALLEN) == EXPOSED && porous[material[i] as usize] {
+            out.push((base + i) as u32);
+        }
+    };
+    let any = u64::from_ne_bytes([EXPOSED; 8]);
+    let words = flags.len() / 8;
+    for w in 0..words {
+        let bytes: [u8; 8] = flags[w * 8..w * 8 + 8].try_into().expect("eight flags");
+        if u64::from_ne_bytes(bytes) & any != 0 {
+            (w * 8..w * 8 + 8).for_each(&mut take);
+        }
+    }
+    (words * 8..flags.len()).for_each(take);
+    out
+}
+
+/// Rebuilds the exposed-voxel list and the continuum landing cells when the geometry changed
+/// (voxels fell or were created): the exposed porous voxels in the wall, by a scan of the
+/// flags in parallel tasks, eight at a time ([`exposed_in`]), and per face column with rain
+/// weight the plane of its frontmost voxel in the wall: again for the columns of the voxels
+/// logged since the last water stage, or (the first time, or after many changes) for every
+/// column, plane by plane (contiguous cells, the columns still open). The same lists as a
+/// scan of every voxel and of every column front to back.
 fn refresh_geometry(state: &mut State) {
     let key = (
         state.voxels.len(),
@@ -427,27 +462,57 @@ fn refresh_geometry(state: &mut State) {
     }
     ms.geometry_key = Some(key);
     let v = &state.voxels;
-    ms.exposed = (0..v.len() as u32)
-        .filter(|&i| {
-            let f = v.flags[i as usize];
-            f & EXPOSED != 0 && f & FALLEN == 0 && ms.params[v.material[i as usize] as usize].porous
-        })
+    let mut porous = [false; 256];
+    for (m, p) in ms.params.iter().enumerate().take(256) {
+        porous[m] = p.porous;
+    }
+    let parts: Vec<Vec<u32>> = v
+        .flags
+        .par_chunks(EXPOSED_CHUNK)
+        .zip(v.material.par_chunks(EXPOSED_CHUNK))
+        .enumerate()
+        .map(|(c, (flags, material))| exposed_in(flags, material, &porous, c * EXPOSED_CHUNK))
         .collect();
+    ms.exposed.clear();
+    for part in &parts {
+        ms.exposed.extend_from_slice(part);
+    }
     let lat = &state.lattice;
-    ms.landing = vec![u32::MAX; lat.nx * lat.ny];
-    for col in 0..lat.nx * lat.ny {
-        if ms.weight.get(col).copied().unwrap_or(0.0) <= 0.0 {
-            continue;
-        }
-        let (ix, iy) = (col % lat.nx, col / lat.nx);
-        for kz in 0..lat.nk() {
-            let c = lat.index(ix, iy, kz);
-            let w = lat.occupancy[c];
-            if w != EMPTY && v.flags[w as usize] & FALLEN == 0 {
-                ms.landing[col] = kz as u32;
-                break;
+    let plane = lat.nx * lat.ny;
+    let raining = |col: usize| ms.weight.get(col).copied().unwrap_or(0.0) > 0.0;
+    let in_wall = |c: usize| {
+        let w = lat.occupancy[c];
+        w != EMPTY && v.flags[w as usize] & FALLEN == 0
+    };
+    if ms.landing.len() == plane && ms.code_log.len() <= plane / 64 {
+        // Only the columns of the voxels that fell, were created or changed since the last
+        // water stage can have a new frontmost voxel ([`MoistureState::code_log`]).
+        for &w in &ms.code_log {
+            let col = v.cell[w as usize] as usize % plane;
+            if raining(col) {
+                ms.landing[col] = (0..lat.nk())
+                    .find(|&kz| in_wall(col + kz * plane))
+                    .map_or(u32::MAX, |kz| kz as u32);
             }
         }
+        return;
+    }
+    ms.landing.clear();
+    ms.landing.resize(plane, u32::MAX);
+    let mut open: Vec<u32> = (0..plane as u32)
+        .filter(|&col| raining(col as usize))
+        .collect();
+    for kz in 0..lat.nk() {
+        if open.is_empty() {
+            break;
+        }
+        open.retain(|&col| {
+            let found = in_wall(col as usize + kz * plane);
+            if found {
+                ms.landing[col as usize] = kz as u32;
+            }
+            !found
+        });
     }
 }
 
@@ -2190,6 +2255,123 @@ steps = 1
 
     fn tiny() -> Simulation {
         Simulation::new(Scene::from_toml_str(TINY, &[]).expect("scene"), 0).expect("simulation")
+    }
+
+    /// The exposed porous voxels in the wall and each raining column's frontmost plane, by a
+    /// scan of every voxel and of every column front to back.
+    fn geometry_by_scan(st: &State) -> (Vec<u32>, Vec<u32>) {
+        let (v, ms, lat) = (&st.voxels, &st.moisture, &st.lattice);
+        let exposed = (0..v.len() as u32)
+            .filter(|&i| {
+                let f = v.flags[i as usize];
+                f & EXPOSED != 0
+                    && f & FALLEN == 0
+                    && ms.params[v.material[i as usize] as usize].porous
+            })
+            .collect();
+        let mut landing = vec![u32::MAX; lat.nx * lat.ny];
+        for (col, l) in landing.iter_mut().enumerate() {
+            if ms.weight.get(col).copied().unwrap_or(0.0) <= 0.0 {
+                continue;
+            }
+            let (ix, iy) = (col % lat.nx, col / lat.nx);
+            *l = (0..lat.nk())
+                .find(|&kz| {
+                    let w = lat.occupancy[lat.index(ix, iy, kz)];
+                    w != EMPTY && v.flags[w as usize] & FALLEN == 0
+                })
+                .map_or(u32::MAX, |kz| kz as u32);
+        }
+        (exposed, landing)
+    }
+
+    #[test]
+    fn the_geometry_refreshed_is_that_of_a_full_scan() {
+        let scene = Scene::from_toml_str(crate::preset("small-wall").unwrap(), &[]).unwrap();
+        let mut sim = Simulation::new(scene, 0).unwrap();
+        sim.step();
+        sim.step();
+        let st = &mut sim.state;
+        // As the water stage: the geometry refreshed, then the log taken in by the codes.
+        let check = |st: &mut State, what: &str| {
+            refresh_geometry(st);
+            st.moisture.code_log.clear();
+            let (exposed, landing) = geometry_by_scan(st);
+            assert!(
+                !exposed.is_empty() && landing.iter().any(|&l| l != u32::MAX),
+                "{what}"
+            );
+            assert_eq!(st.moisture.exposed, exposed, "{what}: exposed voxels");
+            assert_eq!(st.moisture.landing, landing, "{what}: landing planes");
+        };
+        check(st, "generated");
+        // As the falling stage: the voxels leave their cells, and the flags of those around
+        // are brought up to date (newly exposed voxels).
+        let fall = |st: &mut State, who: &[u32]| {
+            let mut emptied = Vec::new();
+            for &w in who {
+                let c = st.voxels.cell[w as usize] as usize;
+                st.voxels.flags[w as usize] |= FALLEN;
+                st.lattice.occupancy[c] = EMPTY;
+                emptied.push(c);
+            }
+            crate::generator::refresh_exposed(&st.lattice, &mut st.voxels, &emptied);
+            st.moisture.code_log.extend_from_slice(who);
+            st.events.fallen_voxels += who.len() as u64;
+        };
+        // Many voxels fall (among them frontmost and exposed ones), others turn to rust or
+        // iron: more than the columns can take one by one.
+        let n = st.voxels.len() as u32;
+        let exposed_before = (0..n as usize)
+            .filter(|&i| st.voxels.flags[i] & EXPOSED != 0)
+            .count();
+        fall(st, &(0..n).step_by(7).collect::<Vec<_>>());
+        let newly = (0..n as usize)
+            .filter(|&i| st.voxels.flags[i] & (EXPOSED | FALLEN) == EXPOSED)
+            .count();
+        assert!(
+            newly > exposed_before,
+            "the falls expose voxels that were inside"
+        );
+        for i in (3..n).step_by(11) {
+            st.voxels.material[i as usize] =
+                [MaterialId::Rust, MaterialId::Iron][i as usize % 2] as u8;
+            st.moisture.code_log.push(i);
+        }
+        check(st, "many fallen and converted");
+        // A few changes, column by column: a new exposed voxel in front of the wall, ...
+        let lat = &st.lattice;
+        let plane = lat.nx * lat.ny;
+        let raining: Vec<usize> = (0..plane)
+            .filter(|&c| st.moisture.weight.get(c).copied().unwrap_or(0.0) > 0.0)
+            .collect();
+        let col = *raining
+            .iter()
+            .find(|&&c| lat.occupancy[c] == EMPTY)
+            .expect("a raining column with an empty front cell");
+        let id = st
+            .voxels
+            .push(MaterialId::LimePlaster, col as u32, [0.0; 3]);
+        st.voxels.flags[id as usize] |= EXPOSED;
+        st.lattice.occupancy[col] = id;
+        st.moisture.code_log.push(id);
+        st.events.created_voxels += 1;
+        check(st, "created");
+        assert_eq!(st.moisture.landing[col], 0);
+        assert_eq!(st.moisture.exposed.last(), Some(&id));
+        // ... then it and the frontmost voxels of two other columns fall.
+        let mut fell = vec![id];
+        for &c in raining.iter().filter(|&&c| c != col).step_by(97).take(2) {
+            let kz = st.moisture.landing[c] as usize;
+            fell.push(st.lattice.occupancy[c + kz * plane]);
+        }
+        let before = st.moisture.landing.clone();
+        fall(st, &fell);
+        check(st, "a few fallen");
+        let moved = (0..plane)
+            .filter(|&c| st.moisture.landing[c] != before[c])
+            .count();
+        assert_eq!(moved, 3);
     }
 
     /// The walk over `st` with its cell codes `codes`, each material holding `cap_l` litres.
