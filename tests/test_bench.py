@@ -54,6 +54,13 @@ def test_the_wet_fraction_holds_only_that_part_of_the_iron_wet():
     assert 0 < part["counters"]["voxel_updates"] < whole["counters"]["voxel_updates"]
 
 
+def test_cli_bench_refuses_a_wet_fraction_outside_its_range():
+    """`deepweather bench --wet 0` stops before generating, naming the option and its range."""
+    r = subprocess.run([sys.executable, "-m", "deepweather", "bench", "small-wall", "--steps", "1", "--wet", "0"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "--wet 0.0: outside the allowed range (0, 1]" in r.stderr, r.stderr
+
+
 def test_counters_count_the_work_of_each_step():
     """Counters grow with the steps: the solver evaluates up to 18 springs or contacts per voxel
     update (its lattice neighbours; fewer at faces and cracks), the water stage handles
