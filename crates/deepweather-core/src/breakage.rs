@@ -56,6 +56,13 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     let touch = &solver.touch;
     let rs = &solver.rest_scale;
     let vx = &*voxels;
+    // What a spring's (k, ε_b) reads of an end: the solver's key of it where this step's
+    // springs stage built them (one word), else its four arrays; the same ends.
+    let keys = solver.pair_keys(ctx.step, vx.len());
+    let end_of = |v: usize| match keys {
+        Some(key) => PairEnd::of_key(key[v]),
+        None => PairEnd::of(vx, v),
+    };
     // Overload ratio strain/ε_b of a spring, and the largest over a voxel's springs.
     let ratio = |v: usize, w: usize, k: usize| -> f32 {
         let (_, eps_b) = pairs.pair(vx, v, w);
@@ -83,7 +90,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
             for &v in chunk {
                 let v = v as usize;
                 // What the springs of v read of it, read once.
-                let (end_v, pos_v, rs_v) = (PairEnd::of(vx, v), vx.pos[v], rs[v]);
+                let (end_v, pos_v, rs_v) = (end_of(v), vx.pos[v], rs[v]);
                 let mut mv = None;
                 for k in 0..NEIGHBOURS {
                     let Some(w) = partner(lattice, vx, &stride, v, k) else {
@@ -92,7 +99,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
                     if touch[w] == step_stamp && w < v {
                         continue;
                     }
-                    let (_, eps_b) = pairs.pair_of(end_v, PairEnd::of(vx, w));
+                    let (_, eps_b) = pairs.pair_of(end_v, end_of(w));
                     let rest = rest_length_of(k, h, rs_v, rs[w]);
                     if certainly_not_overloaded(length2_between(pos_v, vx.pos[w]), rest, eps_b) {
                         continue;

@@ -138,6 +138,17 @@ impl PairEnd {
             frost: v.flags[i] & FROST_DAMAGED != 0,
         }
     }
+
+    /// The end a solver key `key` describes (one of [`SolverState::pair_keys`]): the same as
+    /// [`PairEnd::of`] its voxel, from one word instead of four arrays.
+    #[inline(always)]
+    pub fn of_key(key: u32) -> PairEnd {
+        PairEnd {
+            material: (key & KEY_MAT) as usize,
+            piece: key >> KEY_PIECE_SHIFT,
+            frost: key & KEY_FROST != 0,
+        }
+    }
 }
 
 /// The material whose stiffness and strength voxel `i` has: a corroding voxel (rust that
@@ -206,6 +217,10 @@ pub struct SolverState {
     /// Per-voxel key of the relaxation kernel (material, flags, piece), rebuilt each step.
     #[serde(skip)]
     pub key: Vec<u32>,
+    /// The step whose springs stage built `key`, when every piece id fitted it (then a key
+    /// holds all of a voxel's [`PairEnd`], [`SolverState::pair_keys`]).
+    #[serde(skip)]
+    pub key_step: Option<u64>,
     /// The block grid of the active region (and its marks).
     #[serde(skip)]
     pub blocks: Option<BlockGrid>,
@@ -291,6 +306,14 @@ impl SolverState {
     /// stage again ([`Clone`] leaves them behind).
     pub fn reuse_buffers(&mut self, from: &mut SolverState) {
         self.cache = std::mem::take(&mut from.cache);
+    }
+
+    /// The keys of step `step`'s springs stage, where they hold every voxel's [`PairEnd`]
+    /// ([`PairEnd::of_key`]): built in that step, with every piece id in the key. The stages
+    /// after the springs in a step change no material, energy, piece or frost damage before
+    /// the growth stage, so until then the keys are the voxels'.
+    pub fn pair_keys(&self, step: u64, voxels: usize) -> Option<&[u32]> {
+        (self.key_step == Some(step) && self.key.len() == voxels).then_some(&self.key[..])
     }
 
     /// The vector build to use: the CPU's widest, within [`SolverState::isa_limit`].
@@ -1848,6 +1871,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     // run: rain soaking in) skips their pass over every voxel.
     let mut key = std::mem::take(&mut solver.key);
     let wide_pieces = !active.is_empty() && build_keys(voxels, rigid, isa, &mut key);
+    solver.key_step = (!active.is_empty() && !wide_pieces).then_some(ctx.step);
     let mut cache = std::mem::take(&mut solver.cache);
     cache.begin(grid.len());
 

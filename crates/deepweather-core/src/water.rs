@@ -1014,6 +1014,12 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
     let c_g = _mm256_set1_pd(GRAVITY_M_S2);
     let c_h = _mm256_set1_pd(lat.h);
     let c_margin = _mm256_set1_pd(lat.margin as f64);
+    // The planes below `clear_below` hold no voxel: a lane inside the lattice and in one of
+    // them flies on (`c < clear_below` exactly when its plane is below theirs, the cell
+    // index being x + nx·(y + ny·z) with x and y inside).
+    let (c_nx, c_ny) = (_mm256_set1_pd(nx), _mm256_set1_pd(ny));
+    let c_clear = _mm256_set1_pd((walk.clear_below / (lat.nx * lat.ny)) as f64);
+    let c_zero = _mm256_setzero_pd();
     // The lanes: which flier each holds (MAX: none), and its state.
     let mut who = [usize::MAX; N];
     let mut p = [[0.0f64; N]; 3];
@@ -1071,7 +1077,10 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
         // The same, as integers (exact wherever they are within the lattice: the floor of
         // a coordinate is an integer, and the conversion truncates).
         let mut icell = [[0i32; N]; 3];
+        // Bit per lane: inside the lattice, in a clear plane.
+        let mut clear = 0u32;
         for o in (0..N).step_by(4) {
+            let mut f3 = [c_zero; 3];
             let ld = |x: &[f64; N]| _mm256_loadu_pd(x.as_ptr().add(o));
             let (vx, mut vy, vz) = (ld(&v[0]), ld(&v[1]), ld(&v[2]));
             let ss = _mm256_add_pd(
@@ -1095,12 +1104,26 @@ unsafe fn fly_lanes(walk: &Walk, fliers: &mut [Flier], ends: &mut [Flight]) {
                 }
                 _mm256_storeu_pd(cell[a].as_mut_ptr().add(o), f);
                 _mm_storeu_si128(icell[a].as_mut_ptr().add(o).cast(), _mm256_cvttpd_epi32(f));
+                f3[a] = f;
             }
+            // The bounds of the lane loop below, with the clear planes' for z (at most nk),
+            // as ordered compares (false for NaN, which that loop then meets as it did).
+            let within = |f, n| {
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(f, c_zero),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(f, n),
+                )
+            };
+            let quiet = _mm256_and_pd(
+                _mm256_and_pd(within(f3[0], c_nx), within(f3[1], c_ny)),
+                within(f3[2], c_clear),
+            );
+            clear |= (_mm256_movemask_pd(quiet) as u32) << o;
         }
         // Where each lane is now (as `Lattice::cell_at`: its `floor` and this one agree on
         // every value that decides a bound).
         for l in 0..N {
-            if who[l] == usize::MAX {
+            if who[l] == usize::MAX || clear >> l & 1 != 0 {
                 continue;
             }
             let (fx, fy, fz) = (cell[0][l], cell[1][l], cell[2][l]);

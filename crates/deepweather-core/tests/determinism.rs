@@ -10,6 +10,7 @@
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::springs::Isa;
+use deepweather_core::voxel::FROST_DAMAGED;
 use deepweather_core::{Scene, Simulation, PRESETS};
 
 /// Voxels to coarsen each preset to (as close as its inserts allow).
@@ -100,4 +101,67 @@ fn every_preset_same_digest_every_step_on_one_and_two_threads() {
             d1[STEPS]
         );
     }
+}
+
+/// The breakage stage reads what a spring's stiffness and strength depend on at its ends
+/// (material, frost damage, piece) from the keys this step's springs stage built
+/// (`SolverState::pair_keys`), and from the voxels' arrays where there are none: the same
+/// springs break either way, in every preset, at every step compared.
+#[test]
+fn breakage_breaks_the_same_springs_from_the_keys_as_from_the_arrays() {
+    const SPRINGS: usize = 3;
+    const BREAKAGE: usize = 4;
+    let (mut compared, mut frost) = (0u64, false);
+    for (name, text) in PRESETS {
+        let mut s = Simulation::new(small(text), 2).expect("sim");
+        // Frost damage (which a few steps do not make) on every third voxel, and pieces cut
+        // across the materials (voxels of one material in different pieces meet across an
+        // interface): the springs take every kind of pair value.
+        let v = &mut s.state.voxels;
+        for f in v.flags.iter_mut().step_by(3) {
+            *f |= FROST_DAMAGED;
+        }
+        for (i, p) in v.piece.iter_mut().enumerate() {
+            *p = 1 + (i / 2 % 3) as u32;
+        }
+        for step in 0..STEPS {
+            wet_iron(&mut s);
+            let start = s.state.clone();
+            for stage in 0..=SPRINGS {
+                s.run_stage(stage);
+            }
+            assert!(
+                s.state.solver.touched.is_empty()
+                    || s.state
+                        .solver
+                        .pair_keys(step as u64, s.state.voxels.len())
+                        .is_some(),
+                "{name}: the springs stage of step {step} left its keys"
+            );
+            let mut arrays = s.state.clone();
+            arrays.solver.key_step = None;
+            s.run_stage(BREAKAGE);
+            let (with_keys, broken) = (s.digest(), s.state.events.broken_this_step);
+            let v = &arrays.voxels;
+            for &t in &arrays.solver.touched {
+                frost |= v.flags[t as usize] & FROST_DAMAGED != 0;
+            }
+            compared += broken - arrays.solver.debonded;
+            s.state = arrays;
+            s.run_stage(BREAKAGE);
+            assert_eq!(
+                s.digest(),
+                with_keys,
+                "{name}, step {step}: the springs broken"
+            );
+            assert_eq!(
+                s.state.events.broken_this_step, broken,
+                "{name}, step {step}"
+            );
+            // On from the step's start as a run goes.
+            s.state = start;
+            s.step();
+        }
+    }
+    assert!(compared > 0 && frost, "breaks {compared}, frost {frost}");
 }
