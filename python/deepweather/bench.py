@@ -62,12 +62,19 @@ def prepare(sim: Simulation, below_x: float | None = None) -> None:
     sim._core.set_saturation(s)
 
 
+def wet_out_of_range(wet: float) -> str | None:
+    """What is wrong with the wet fraction ``wet``, or None where it is in (0, 1]."""
+    if 0.0 < wet <= 1.0:
+        return None
+    return "outside the allowed range (0, 1] (the fraction of the iron's length in x held wet)"
+
+
 def wet_limit_x(sim: Simulation, wet: float) -> float | None:
     """The x (m) below which :func:`prepare` holds the iron wet for the fraction ``wet`` of
     the iron's extent in x (None: all of it). The scenario's knob for how much moves per
     step: the pipes of the presets run along x, so rust grows along ``wet`` of their length."""
-    if not 0.0 < wet <= 1.0:
-        raise ValueError(f"bench: wet = {wet} is outside the allowed range (0, 1] (the fraction of the iron's length in x held wet)")
+    if (why := wet_out_of_range(wet)) is not None:
+        raise ValueError(f"bench: wet = {wet} is {why}")
     if wet == 1.0:
         return None
     x = sim.positions[sim.materials == MATERIALS.index("iron"), 0]

@@ -224,10 +224,10 @@ def bench(
     from deepweather.bench import bandwidth as measure_bandwidth
     from deepweather.bench import bench as run_bench
     from deepweather.bench import divider as measure_divider
-    from deepweather.bench import stage_divider_floors_ms, stage_floors_ms
+    from deepweather.bench import stage_divider_floors_ms, stage_floors_ms, wet_out_of_range
 
-    if not 0.0 < wet <= 1.0:
-        fail(f"--wet {wet}: outside the allowed range (0, 1] (the fraction of the iron's length in x held wet)")
+    if (why := wet_out_of_range(wet)) is not None:
+        fail(f"--wet {wet}: {why}")
     sc = load_scene(scene, set_)
     r = run_bench(sc, steps=steps, threads=threads, wet=wet)
     bw = None

@@ -65,7 +65,7 @@ pub fn run(state: &mut State, ctx: &StepContext) {
     };
     // Overload ratio strain/ε_b of a spring, and the largest over a voxel's springs.
     let ratio = |v: usize, w: usize, k: usize| -> f32 {
-        let (_, eps_b) = pairs.pair(vx, v, w);
+        let (_, eps_b) = pairs.pair_of(end_of(v), end_of(w));
         strain(vx, rs, h, v, w, k) / eps_b
     };
     let max_ratio = |v: usize| -> f32 {

@@ -10,6 +10,7 @@
 
 use deepweather_core::material::MaterialId;
 use deepweather_core::springs::Isa;
+use deepweather_core::stats::STAGES;
 use deepweather_core::voxel::FROST_DAMAGED;
 use deepweather_core::{Scene, Simulation, PRESETS};
 
@@ -109,8 +110,8 @@ fn every_preset_same_digest_every_step_on_one_and_two_threads() {
 /// springs break either way, in every preset, at every step compared.
 #[test]
 fn breakage_breaks_the_same_springs_from_the_keys_as_from_the_arrays() {
-    const SPRINGS: usize = 3;
-    const BREAKAGE: usize = 4;
+    let stage = |name| STAGES.iter().position(|&s| s == name).expect("a stage");
+    let (springs, breakage) = (stage("springs"), stage("breakage"));
     let (mut compared, mut frost) = (0u64, false);
     for (name, text) in PRESETS {
         let mut s = Simulation::new(small(text), 2).expect("sim");
@@ -127,8 +128,8 @@ fn breakage_breaks_the_same_springs_from_the_keys_as_from_the_arrays() {
         for step in 0..STEPS {
             wet_iron(&mut s);
             let start = s.state.clone();
-            for stage in 0..=SPRINGS {
-                s.run_stage(stage);
+            for i in 0..=springs {
+                s.run_stage(i);
             }
             assert!(
                 s.state.solver.touched.is_empty()
@@ -140,7 +141,7 @@ fn breakage_breaks_the_same_springs_from_the_keys_as_from_the_arrays() {
             );
             let mut arrays = s.state.clone();
             arrays.solver.key_step = None;
-            s.run_stage(BREAKAGE);
+            s.run_stage(breakage);
             let (with_keys, broken) = (s.digest(), s.state.events.broken_this_step);
             let v = &arrays.voxels;
             for &t in &arrays.solver.touched {
@@ -148,7 +149,7 @@ fn breakage_breaks_the_same_springs_from_the_keys_as_from_the_arrays() {
             }
             compared += broken - arrays.solver.debonded;
             s.state = arrays;
-            s.run_stage(BREAKAGE);
+            s.run_stage(breakage);
             assert_eq!(
                 s.digest(),
                 with_keys,
